@@ -1,0 +1,82 @@
+"""The Blinn-Phong half-vector lobe, classic and energy-normalised.
+
+| parameter | type | default | meaning |
+| --- | --- | --- | --- |
+| `ks` | RGB in [0, 1] | 0.5 | specular coefficient |
+| `exponent` | float in [1e-3, 1e6] | 100 | exponent `n` of `cos θh` |
+| `normalized` | bool (static) | True | which of the two forms below |
+
+With `h = normalize(wi + wo)` and `cos θh = h · n`:
+
+- classic (`normalized=False`, Blinn 1977 as in the OpenGL lighting model): `f = ks · cos^n θh`.
+  **Not physical** (albedo above 1 for small `n`); exempt from the energy tests.
+- normalised (`normalized=True`): `f = ks · c(n) · cos^n θh` with the *exact* normalisation
+  `c(n) = (n+2)(n+4) / (8π (2^(-n/2) + n))` (Giesen 2009, "The Blinn-Phong normalization zoo"):
+  the value for which the directional albedo at normal incidence is exactly `ks`.
+  The common `(n+8)/(8π)` (Akenine-Möller et al.) is its large-`n` approximation; it is not
+  used because it overshoots for small `n` (at `n = 2`: `10/(8π)` against the exact
+  `24/(20π)`, 4 % too much energy).
+  At oblique incidence the albedo falls below `ks`.
+
+Sampling: `h` from `(n+1)/(2π) cos^n θh`, `wi = reflect(wo, h)`, with the Jacobian
+`pdf(wi) = pdf(h) / (4 wo·h)` (Walter et al. 2007, eq. 14).
+
+```python
+from brdf import BlinnPhong
+f = BlinnPhong(ks=0.04, exponent=500.0).eval(wi, wo)
+```
+"""
+
+from __future__ import annotations
+
+from typing import ClassVar
+
+import equinox as eqx
+import jax.numpy as jnp
+from jaxtyping import Array, Float
+
+from . import frame
+from .base import AbstractLobe
+from .params import as_float_array
+from .phong import EXPONENT_SPEC, KS_SPEC
+
+
+def blinn_phong_normalization(n):
+    """Exact normalisation `(n+2)(n+4) / (8π (2^(-n/2) + n))` of the Blinn-Phong BRDF."""
+    return (n + 2.0) * (n + 4.0) / (8.0 * jnp.pi * (jnp.exp2(-0.5 * n) + n))
+
+
+class BlinnPhong(AbstractLobe):
+    """The Blinn-Phong lobe `ks · c(n) · (n · h)^n`, `c` exact-normalised or 1."""
+
+    ks: Float[Array, "... 3"] = eqx.field(converter=as_float_array)
+    exponent: Float[Array, "..."] = eqx.field(converter=as_float_array)
+    normalized: bool = eqx.field(static=True, default=True)
+
+    params: ClassVar = (KS_SPEC, EXPONENT_SPEC)
+
+    @property
+    def physical(self) -> bool:
+        return self.normalized
+
+    def _norm(self):
+        n = self.exponent
+        return blinn_phong_normalization(n) if self.normalized else jnp.ones_like(n)
+
+    def _f(self, wi, wo):
+        h = frame.normalize(wi + wo)
+        lobe = frame.safe_pow(frame.cos_theta(h), self.exponent)
+        return (self.ks * (self._norm() * lobe)[..., None]).astype(wi.dtype)
+
+    def _pdf(self, wi, wo):
+        h = frame.normalize(wi + wo)
+        pdf_h = frame.power_lobe_pdf(frame.cos_theta(h), self.exponent)
+        return pdf_h / (4.0 * jnp.maximum(frame.dot(wo, h), 1e-12))
+
+    def _sample_wi(self, wo, u):
+        h = frame.power_lobe_direction(u, self.exponent)
+        return frame.reflect(wo, h)
+
+    def sampling_weight(self, wo):
+        scale = 1.0 if self.normalized else 1.0 / blinn_phong_normalization(self.exponent)
+        return jnp.broadcast_to(jnp.mean(self.ks, axis=-1) * scale, wo.shape[:-1])

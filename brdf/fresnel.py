@@ -1,0 +1,129 @@
+"""Fresnel reflectance terms for the microfacet models.
+
+Each term maps `cos θ` between the incident direction and the microfacet normal (in [0, 1]) to
+an RGB reflectance `(..., 3)`:
+
+| class | parameters | formula |
+| --- | --- | --- |
+| `NoFresnel` | none | `F = 1` |
+| `Schlick` | `f0` RGB in [0, 1] | `F = f0 + (1 - f0)(1 - cos θ)^5` (Schlick 1994) |
+| `Dielectric` | `eta` > 0 (interior / exterior IOR) | exact unpolarised dielectric Fresnel, total internal reflection for `eta < 1` |
+| `Conductor` | `eta`, `k` RGB > 0 (complex IOR `eta + i k`) | exact unpolarised conductor Fresnel, as Mitsuba's `fresnel_conductor` |
+
+`Conductor.preset("Au")` takes `eta` and `k` from Mitsuba's own tables (its `material` presets,
+converted to RGB by Mitsuba itself), never typed in by hand.
+"""
+
+from __future__ import annotations
+
+from typing import ClassVar
+
+import equinox as eqx
+import jax.numpy as jnp
+from jaxtyping import Array, Float
+
+from .frame import safe_sqrt
+from .params import ParamSpec, Positive, UnitInterval, as_float_array, check_params
+
+
+class AbstractFresnel(eqx.Module):
+    """A Fresnel term `F(cos θ) -> (..., 3)`; `params` lists its parameters."""
+
+    params: ClassVar[tuple[ParamSpec, ...]] = ()
+
+    def __check_init__(self):
+        check_params(self)
+
+    def __call__(self, cos_theta):
+        raise NotImplementedError
+
+    def normal_reflectance(self):
+        """Reflectance at normal incidence, RGB `(3,)`."""
+        return self(jnp.ones((), dtype=jnp.result_type(float)))
+
+
+class NoFresnel(AbstractFresnel):
+    """`F = 1`: a perfect mirror micro-surface (the white-furnace case)."""
+
+    def __call__(self, cos_theta):
+        return jnp.ones(jnp.shape(cos_theta) + (3,), dtype=jnp.result_type(cos_theta))
+
+
+class Schlick(AbstractFresnel):
+    """Schlick's approximation `F = f0 + (1 - f0)(1 - cos θ)^5`."""
+
+    f0: Float[Array, "... 3"] = eqx.field(converter=as_float_array)
+
+    params: ClassVar = (
+        ParamSpec("f0", (3,), UnitInterval(), 0.5, "reflectance at normal incidence"),
+    )
+
+    def __call__(self, cos_theta):
+        m = jnp.clip(1.0 - cos_theta, 0.0, 1.0)[..., None]
+        return self.f0 + (1.0 - self.f0) * (m * m) * (m * m) * m
+
+
+class Dielectric(AbstractFresnel):
+    """Exact unpolarised Fresnel reflectance of a dielectric interface.
+
+    `eta` is the relative index (inside over outside, e.g. 1.5 for glass in air); the same on
+    all channels.
+    """
+
+    eta: Float[Array, "..."] = eqx.field(converter=as_float_array)
+
+    params: ClassVar = (
+        ParamSpec("eta", (), Positive(1e-3, 10.0), 1.5, "relative index of refraction"),
+    )
+
+    def __call__(self, cos_theta):
+        c = jnp.clip(cos_theta, 0.0, 1.0)
+        eta = self.eta
+        cos_t2 = 1.0 - (1.0 - c * c) / (eta * eta)
+        tir = cos_t2 <= 0.0
+        cos_t = safe_sqrt(cos_t2)
+        r_s = (c - eta * cos_t) / jnp.maximum(c + eta * cos_t, 1e-30)
+        r_p = (eta * c - cos_t) / jnp.maximum(eta * c + cos_t, 1e-30)
+        r = jnp.where(tir, 1.0, 0.5 * (r_s * r_s + r_p * r_p))
+        return jnp.broadcast_to(r[..., None], jnp.shape(r) + (3,))
+
+
+class Conductor(AbstractFresnel):
+    """Exact unpolarised Fresnel reflectance of a conductor with complex IOR `eta + i k`.
+
+    The formula is the one of Mitsuba 3's `fresnel_conductor` (after Pharr et al.), so that
+    values agree with `roughconductor` to float32 rounding.
+    """
+
+    eta: Float[Array, "... 3"] = eqx.field(converter=as_float_array)
+    k: Float[Array, "... 3"] = eqx.field(converter=as_float_array)
+
+    params: ClassVar = (
+        ParamSpec("eta", (3,), Positive(1e-3, 50.0), 0.2, "real part of the complex IOR"),
+        ParamSpec("k", (3,), Positive(1e-3, 50.0), 3.0, "imaginary part of the complex IOR"),
+    )
+
+    @classmethod
+    def preset(cls, material: str) -> "Conductor":
+        """The conductor Mitsuba names `material` (`"Au"`, `"Ag"`, `"Cu"`, `"Al"`, ...)."""
+        from .mitsuba_interop import conductor_ior
+
+        eta, k = conductor_ior(material)
+        return cls(eta=eta, k=k)
+
+    def __call__(self, cos_theta):
+        c = jnp.clip(cos_theta, 0.0, 1.0)[..., None]
+        c2 = c * c
+        s2 = 1.0 - c2
+        s4 = s2 * s2
+        eta_r, eta_i = self.eta, self.k
+        temp_1 = eta_r * eta_r - eta_i * eta_i - s2
+        a2_pb2 = safe_sqrt(temp_1 * temp_1 + 4.0 * eta_i * eta_i * eta_r * eta_r)
+        a = safe_sqrt(0.5 * (a2_pb2 + temp_1))
+        term_1 = a2_pb2 + c2
+        term_2 = 2.0 * c * a
+        r_s = (term_1 - term_2) / (term_1 + term_2)
+        term_3 = a2_pb2 * c2 + s4
+        term_4 = term_2 * s2
+        r_p = r_s * (term_3 - term_4) / (term_3 + term_4)
+        return 0.5 * (r_s + r_p)

@@ -1,0 +1,281 @@
+"""Mitsuba 3 interoperability for the BRDF models.
+
+- `conductor_ior(name)`: Mitsuba's conductor presets (`Au`, `Ag`, `Cu`, `Al`, ...) as RGB
+  `(eta, k)`, read from a Mitsuba `roughconductor` built with `material=name`.
+- `to_mitsuba(model)`: the Mitsuba BSDF of one of our models: the native plugin dict where
+  Mitsuba has the same model (`diffuse`; `roughconductor` for GGX/Beckmann with conductor
+  Fresnel and separable masking), else our model wrapped as a Python BSDF (`wrap`).
+- `wrap(model)` / the registered plugin `"jax_brdf"`: any of our models as a Mitsuba BSDF.
+- `eval_bsdf(bsdf, wi, wo)`: any Mitsuba BSDF evaluated on direction pairs in our convention.
+
+**The cosine, in one place.** Mitsuba's `BSDF.eval(ctx, si, wo)` returns `f · cos θ` of its
+`wo` argument, the light side, while `si.wi` is the viewer side. So our `wi` is Mitsuba's `wo`
+and our `wo` is Mitsuba's `si.wi`; `eval_bsdf` divides the cosine out, and the wrapper
+multiplies it back in. Nothing else converts between the two conventions.
+"""
+
+from __future__ import annotations
+
+import functools
+import itertools
+import json
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .base import AbstractBRDF
+from .fresnel import Conductor
+from .lambertian import Lambertian
+from .microfacet import AbstractMicrofacet, Beckmann, GGX
+from .mitsuba_runtime import mitsuba
+from .registry import get_model
+
+PLUGIN_NAME = "jax_brdf"
+
+
+@functools.cache
+def conductor_ior(material: str) -> tuple[np.ndarray, np.ndarray]:
+    """RGB `(eta, k)` of Mitsuba's conductor preset `material`, as float32 arrays `(3,)`."""
+    mi = mitsuba()
+    try:
+        bsdf = mi.load_dict({"type": "roughconductor", "material": material})
+    except Exception as exc:  # Mitsuba raises a plain Exception for an unknown preset
+        raise ValueError(f"Mitsuba has no conductor preset {material!r}: {exc}") from None
+    params = mi.traverse(bsdf)
+    eta = np.array(params["eta.value"], dtype=np.float32).reshape(3)
+    k = np.array(params["k.value"], dtype=np.float32).reshape(3)
+    return eta, k
+
+
+def _rgb(value) -> dict:
+    return {"type": "rgb", "value": [float(v) for v in np.broadcast_to(np.asarray(value), 3)]}
+
+
+def native_dict(model: AbstractBRDF) -> dict | None:
+    """Mitsuba's own plugin dict for `model`, or None when Mitsuba has no identical model."""
+    if isinstance(model, Lambertian):
+        return {"type": "diffuse", "reflectance": _rgb(model.albedo)}
+    if (
+        isinstance(model, (GGX, Beckmann))
+        and isinstance(model.fresnel, Conductor)
+        and model.masking == "separable"
+    ):
+        return {
+            "type": "roughconductor",
+            "distribution": "ggx" if isinstance(model, GGX) else "beckmann",
+            "alpha_u": float(model.alpha_u),
+            "alpha_v": float(model.alpha_v),
+            "eta": _rgb(model.fresnel.eta),
+            "k": _rgb(model.fresnel.k),
+            "sample_visible": True,
+        }
+    return None
+
+
+def to_mitsuba(model: AbstractBRDF):
+    """A Mitsuba BSDF for `model`: the native plugin dict if one exists, else `wrap(model)`."""
+    native = native_dict(model)
+    return native if native is not None else wrap(model)
+
+
+# --------------------------------------------------------------------------------------
+# Evaluating Mitsuba BSDFs in our convention
+# --------------------------------------------------------------------------------------
+
+
+def _local_interaction(mi, wo: np.ndarray):
+    si = mi.SurfaceInteraction3f()
+    si.wi = mi.Vector3f(*[mi.Float(np.ascontiguousarray(wo[:, i])) for i in range(3)])
+    return si
+
+
+def load_bsdf(source):
+    """A Mitsuba BSDF object from a plugin dict, an XML string or file, or a BSDF object."""
+    mi = mitsuba()
+    if isinstance(source, mi.BSDF):
+        return source
+    if isinstance(source, dict):
+        return mi.load_dict(source)
+    if isinstance(source, str):
+        text = source.strip()
+        if text.startswith("<"):
+            return mi.load_string(text)
+        return mi.load_file(source)
+    raise TypeError(f"cannot make a Mitsuba BSDF from {type(source).__name__}")
+
+
+def eval_bsdf(bsdf, wi, wo) -> tuple[np.ndarray, np.ndarray]:
+    """Evaluate a Mitsuba BSDF on direction pairs, in our convention.
+
+    **Arguments:**
+
+    - `bsdf`: a Mitsuba BSDF object (see `load_bsdf`).
+    - `wi`, `wo`: `(N, 3)` unit light and viewer directions in the local frame.
+
+    **Returns:** `(f, pdf)`: `f (N, 3)` the BRDF value with Mitsuba's cosine divided out (0
+    where either direction is at or below the horizon) and `pdf (N,)` Mitsuba's sampling
+    density of `wi` given `wo`, both float32 NumPy arrays.
+
+    In a vectorised variant this is one call for all pairs; in `scalar_rgb` a Python loop.
+    """
+    mi = mitsuba()
+    wi = np.asarray(wi, dtype=np.float32).reshape(-1, 3)
+    wo = np.asarray(wo, dtype=np.float32).reshape(-1, 3)
+    ctx = mi.BSDFContext()
+    if mi.variant().startswith("scalar"):
+        out = [_eval_one(mi, bsdf, ctx, a, b) for a, b in zip(wi, wo, strict=True)]
+        value = np.array([o[0] for o in out], dtype=np.float32).reshape(-1, 3)
+        pdf = np.array([o[1] for o in out], dtype=np.float32)
+    else:
+        si = _local_interaction(mi, wo)
+        mi_wo = mi.Vector3f(*[mi.Float(np.ascontiguousarray(wi[:, i])) for i in range(3)])
+        value, pdf = bsdf.eval_pdf(ctx, si, mi_wo)
+        value = np.array(value, dtype=np.float32).T.reshape(-1, 3)
+        pdf = np.array(pdf, dtype=np.float32).reshape(-1)
+    cos_i = wi[:, 2]
+    ok = (cos_i > 0) & (wo[:, 2] > 0)
+    f = np.where(ok[:, None], value / np.where(ok, cos_i, 1.0)[:, None], 0.0)
+    return f.astype(np.float32), np.where(ok, pdf, 0.0).astype(np.float32)
+
+
+def _eval_one(mi, bsdf, ctx, wi, wo):
+    si = mi.SurfaceInteraction3f()
+    si.wi = mi.Vector3f(*map(float, wo))
+    value, pdf = bsdf.eval_pdf(ctx, si, mi.Vector3f(*map(float, wi)))
+    return [value[0], value[1], value[2]], pdf
+
+
+# --------------------------------------------------------------------------------------
+# Our models as Mitsuba BSDFs
+# --------------------------------------------------------------------------------------
+
+_MODELS: dict[str, AbstractBRDF] = {}
+_IDS = itertools.count()
+
+
+def _pad_size(n: int) -> int:
+    """Power-of-two size classes (at least 256), so that JAX compiles once per class."""
+    return max(256, 1 << (max(n, 1) - 1).bit_length())
+
+
+@eqx.filter_jit
+def _jax_eval_pdf(model, wi, wo):
+    return model.eval(wi, wo), model.pdf(wi, wo)
+
+
+@eqx.filter_jit
+def _jax_sample(model, wo, u):
+    return model.sample(wo, u)
+
+
+def _to_numpy(mi, v, dim: int) -> np.ndarray:
+    arr = np.array(v, dtype=np.float32)
+    return arr.reshape(dim, -1).T if dim > 1 else arr.reshape(-1)
+
+
+def _padded_call(fn, model, *arrays):
+    n = arrays[0].shape[0]
+    size = _pad_size(n)
+    padded = [np.pad(a, ((0, size - n), (0, 0)), constant_values=0.5) for a in arrays]
+    out = fn(model, *[jnp.asarray(p) for p in padded])
+    return jax.tree_util.tree_map(lambda x: np.asarray(x)[:n], out)
+
+
+def _vector(mi, arr: np.ndarray):
+    return mi.Vector3f(*[mi.Float(np.ascontiguousarray(arr[:, i])) for i in range(3)])
+
+
+def _color(mi, arr: np.ndarray):
+    return mi.Color3f(*[mi.Float(np.ascontiguousarray(arr[:, i])) for i in range(3)])
+
+
+@functools.cache
+def _wrapper_class():
+    mi = mitsuba()
+
+    class JaxBSDF(mi.BSDF):
+        """A Mitsuba BSDF that evaluates, samples and integrates one of our JAX models.
+
+        Plugin parameters: `model_id` (set by `wrap`), or `model` (a registry name such as
+        `"ggx+lambert"`) with `params` (a JSON object of its parameters).
+        """
+
+        def __init__(self, props):
+            mi.BSDF.__init__(self, props)
+            if props.has_property("model_id"):
+                self.model = _MODELS[props["model_id"]]
+            else:
+                spec = get_model(props["model"])
+                params = json.loads(props["params"]) if props.has_property("params") else {}
+                self.model = spec(**{**spec.defaults(), **params})
+            reflection = mi.BSDFFlags.GlossyReflection | mi.BSDFFlags.FrontSide
+            self.m_components = [reflection]
+            self.m_flags = reflection
+
+        def _vectorised(self, *values):
+            """Our-convention NumPy arrays from Mitsuba values (width 1 in scalar mode)."""
+            return [_to_numpy(mi, v, 3) for v in values]
+
+        def eval(self, ctx, si, wo, active=True):
+            f, _ = self._eval_pdf(si, wo)
+            return f
+
+        def pdf(self, ctx, si, wo, active=True):
+            _, pdf = self._eval_pdf(si, wo)
+            return pdf
+
+        def eval_pdf(self, ctx, si, wo, active=True):
+            return self._eval_pdf(si, wo)
+
+        def _eval_pdf(self, si, wo):
+            light, view = self._vectorised(wo, si.wi)
+            f, pdf = _padded_call(_jax_eval_pdf, self.model, light, view)
+            f = f * np.maximum(light[:, 2], 0.0)[:, None]  # Mitsuba's eval includes the cosine
+            return self._color(f), self._float(pdf)
+
+        def sample(self, ctx, si, sample1, sample2, active=True):
+            (view,) = self._vectorised(si.wi)
+            u = _to_numpy(mi, sample2, 2)
+            u = np.broadcast_to(u, (view.shape[0], 2)) if u.shape[0] == 1 else u
+            wi, pdf, weight = _padded_call(_jax_sample, self.model, view, u)
+            bs = mi.BSDFSample3f()
+            bs.wo = self._vector(wi)
+            bs.pdf = self._float(pdf)
+            bs.eta = 1.0
+            bs.sampled_type = int(mi.BSDFFlags.GlossyReflection)
+            bs.sampled_component = 0
+            return bs, self._color(weight)
+
+        def _scalar(self):
+            return mi.variant().startswith("scalar")
+
+        def _float(self, arr):
+            return float(arr[0]) if self._scalar() else mi.Float(np.ascontiguousarray(arr))
+
+        def _vector(self, arr):
+            return mi.Vector3f(*map(float, arr[0])) if self._scalar() else _vector(mi, arr)
+
+        def _color(self, arr):
+            return mi.Color3f(*map(float, arr[0])) if self._scalar() else _color(mi, arr)
+
+        def to_string(self):
+            return f"JaxBSDF[{type(self.model).__name__}]"
+
+    mi.register_bsdf(PLUGIN_NAME, lambda props: JaxBSDF(props))
+    return JaxBSDF
+
+
+def wrap(model: AbstractBRDF):
+    """Our `model` as a Mitsuba BSDF object (a registered Python plugin, `"jax_brdf"`)."""
+    mi = mitsuba()
+    _wrapper_class()
+    key = f"m{next(_IDS)}"
+    _MODELS[key] = model
+    return mi.load_dict({"type": PLUGIN_NAME, "model_id": key})
+
+
+def register() -> None:
+    """Register the `"jax_brdf"` plugin with Mitsuba (done by `wrap` on first use)."""
+    _wrapper_class()

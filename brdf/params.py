@@ -1,0 +1,132 @@
+"""Parameter constraints and specifications.
+
+Every model parameter declares a `Constraint`. A constraint validates natural values (raising
+`ValueError` that names the parameter) and maps between natural and unconstrained coordinates,
+so that fitting runs in `R^n`:
+
+| constraint | natural domain | unconstrained map |
+| --- | --- | --- |
+| `Positive(lo, hi)` | `lo <= x <= hi`, `lo > 0` | `x = exp(y)`, clipped into `[lo, hi]` |
+| `UnitInterval()` | `0 <= x <= 1` | `x = sigmoid(y)` |
+| `Interval(lo, hi)` | `lo <= x <= hi` | `x = lo + (hi - lo) sigmoid(y)` |
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+
+def as_float_array(x):
+    """Convert a parameter to a floating JAX array.
+
+    Floating inputs keep their dtype; anything else becomes JAX's default float (float32, or
+    float64 when x64 is enabled).
+    """
+    if hasattr(x, "dtype") and jnp.issubdtype(x.dtype, jnp.floating):
+        return jnp.asarray(x)
+    return jnp.asarray(x, dtype=jnp.result_type(float))
+
+
+def is_concrete(x) -> bool:
+    """True when `x` holds values now (not a tracer inside `jit`, `vmap` or `grad`)."""
+    return not isinstance(x, jax.core.Tracer)
+
+
+@dataclasses.dataclass(frozen=True)
+class Constraint:
+    """Base class of parameter constraints: a closed interval `[lo, hi]` of natural values."""
+
+    lo: float
+    hi: float
+
+    def check(self, name: str, value) -> None:
+        """Raise `ValueError` naming `name` if any entry of `value` is NaN or out of range."""
+        if not is_concrete(value):
+            return
+        v = np.asarray(value, dtype=np.float64)
+        bad = ~np.isfinite(v) | (v < self.lo) | (v > self.hi)
+        if bad.any():
+            idx = tuple(int(i) for i in np.argwhere(bad)[0])
+            where = f" at index {idx}" if v.ndim else ""
+            raise ValueError(
+                f"parameter {name!r} = {v[idx] if v.ndim else float(v)!r}{where} is outside "
+                f"its domain {self.describe()}"
+            )
+
+    def describe(self) -> str:
+        return f"[{self.lo:g}, {self.hi:g}]"
+
+    def to_unconstrained(self, x):
+        raise NotImplementedError
+
+    def from_unconstrained(self, y):
+        raise NotImplementedError
+
+
+@dataclasses.dataclass(frozen=True)
+class Positive(Constraint):
+    """A positive scale parameter (roughness, exponent, index of refraction): log coordinates."""
+
+    lo: float = 1e-6
+    hi: float = math.inf
+
+    def to_unconstrained(self, x):
+        return jnp.log(jnp.clip(x, self.lo, self.hi))
+
+    def from_unconstrained(self, y):
+        return jnp.clip(jnp.exp(y), self.lo, self.hi)
+
+
+@dataclasses.dataclass(frozen=True)
+class Interval(Constraint):
+    """A quantity in `[lo, hi]`: scaled logistic coordinates."""
+
+    def to_unconstrained(self, x):
+        t = jnp.clip((x - self.lo) / (self.hi - self.lo), 1e-6, 1.0 - 1e-6)
+        return jnp.log(t) - jnp.log1p(-t)
+
+    def from_unconstrained(self, y):
+        return self.lo + (self.hi - self.lo) * jax.nn.sigmoid(y)
+
+
+@dataclasses.dataclass(frozen=True)
+class UnitInterval(Interval):
+    """A reflectance-like quantity in `[0, 1]`."""
+
+    lo: float = 0.0
+    hi: float = 1.0
+
+
+@dataclasses.dataclass(frozen=True)
+class ParamSpec:
+    """One named model parameter.
+
+    **Arguments:**
+
+    - `name`: the parameter's name as the model's constructor and the files spell it.
+    - `shape`: `()` for a scalar, `(3,)` for an RGB quantity.
+    - `constraint`: its natural domain and unconstrained map.
+    - `default`: a typical value, also the fitting's default starting point.
+    - `doc`: meaning and unit.
+    """
+
+    name: str
+    shape: tuple[int, ...]
+    constraint: Constraint
+    default: float
+    doc: str = ""
+
+    @property
+    def size(self) -> int:
+        return int(np.prod(self.shape, dtype=int))
+
+
+def check_params(module) -> None:
+    """Validate every parameter a module declares in its `params` class attribute."""
+    for spec in module.params:
+        spec.constraint.check(f"{type(module).__name__}.{spec.name}", getattr(module, spec.name))

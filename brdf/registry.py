@@ -1,0 +1,148 @@
+"""Model names for the command line and the files: `lambert`, `ggx+lambert`, ...
+
+A `ModelSpec` couples a name with the flat list of its parameters (`ParamSpec`, with
+constraints) and a `build(params) -> AbstractBRDF`. Sums are named by joining lobe names with
+`+`; their parameters are prefixed with the lobe's name (`ggx.alpha`, `lambert.albedo`).
+
+| name | model | parameters |
+| --- | --- | --- |
+| `lambert` | `Lambertian` | `albedo` |
+| `phong` | `Phong` (energy-normalised) | `ks`, `exponent` |
+| `phong-classic` | `Phong(normalized=False)` | `ks`, `exponent` |
+| `blinn-phong` | `BlinnPhong` (exact normalisation) | `ks`, `exponent` |
+| `blinn-phong-classic` | `BlinnPhong(normalized=False)` | `ks`, `exponent` |
+| `ggx`, `beckmann` | isotropic microfacet, Schlick Fresnel | `alpha`, `f0` |
+| `ggx-aniso`, `beckmann-aniso` | anisotropic microfacet, Schlick Fresnel | `alpha_u`, `alpha_v`, `f0` |
+| `ggx-conductor`, `beckmann-conductor` | isotropic microfacet, conductor Fresnel | `alpha`, `eta`, `k` |
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable, Mapping
+
+import jax.numpy as jnp
+
+from .base import AbstractBRDF
+from .blinn_phong import BlinnPhong
+from .fresnel import Conductor, Schlick
+from .lambertian import Lambertian
+from .microfacet import ALPHA_CONSTRAINT, Beckmann, GGX
+from .params import ParamSpec
+from .phong import Phong
+from .sum import Sum
+
+
+@dataclasses.dataclass(frozen=True)
+class ModelSpec:
+    """A named model: its parameters and how to build it from a `{name: value}` mapping."""
+
+    name: str
+    params: tuple[ParamSpec, ...]
+    build: Callable[[Mapping], AbstractBRDF]
+    doc: str = ""
+
+    @property
+    def num_params(self) -> int:
+        """Number of scalar parameters (an RGB parameter counts 3)."""
+        return sum(p.size for p in self.params)
+
+    def defaults(self) -> dict:
+        """The default parameter values, as JAX arrays of each parameter's shape."""
+        return {p.name: jnp.full(p.shape, p.default) for p in self.params}
+
+    def __call__(self, **params) -> AbstractBRDF:
+        missing = [p.name for p in self.params if p.name not in params]
+        unknown = sorted(set(params) - {p.name for p in self.params})
+        if missing or unknown:
+            raise ValueError(
+                f"model {self.name!r}: missing parameters {missing}, unknown {unknown}"
+            )
+        return self.build(params)
+
+
+_ALPHA = ParamSpec("alpha", (), ALPHA_CONSTRAINT, 0.1, "isotropic roughness")
+_ALPHA_U = dataclasses.replace(_ALPHA, name="alpha_u", doc="roughness along x")
+_ALPHA_V = dataclasses.replace(_ALPHA, name="alpha_v", doc="roughness along y")
+_F0 = Schlick.params[0]
+_CONDUCTOR = Conductor.params
+
+
+def _microfacet_specs(cls, prefix: str) -> list[ModelSpec]:
+    return [
+        ModelSpec(
+            prefix,
+            (_ALPHA, _F0),
+            lambda p: cls(p["alpha"], fresnel=Schlick(p["f0"])),
+            f"isotropic {cls.__name__}, Schlick Fresnel",
+        ),
+        ModelSpec(
+            f"{prefix}-aniso",
+            (_ALPHA_U, _ALPHA_V, _F0),
+            lambda p: cls(p["alpha_u"], p["alpha_v"], fresnel=Schlick(p["f0"])),
+            f"anisotropic {cls.__name__}, Schlick Fresnel",
+        ),
+        ModelSpec(
+            f"{prefix}-conductor",
+            (_ALPHA, *_CONDUCTOR),
+            lambda p: cls(p["alpha"], fresnel=Conductor(p["eta"], p["k"])),
+            f"isotropic {cls.__name__}, exact conductor Fresnel",
+        ),
+    ]
+
+
+_LOBES: dict[str, ModelSpec] = {
+    spec.name: spec
+    for spec in [
+        ModelSpec("lambert", Lambertian.params, lambda p: Lambertian(p["albedo"]), "Lambertian"),
+        ModelSpec("phong", Phong.params, lambda p: Phong(p["ks"], p["exponent"]),
+                  "energy-normalised modified Phong"),
+        ModelSpec("phong-classic", Phong.params,
+                  lambda p: Phong(p["ks"], p["exponent"], normalized=False),
+                  "classic Phong lobe (not physical)"),
+        ModelSpec("blinn-phong", BlinnPhong.params,
+                  lambda p: BlinnPhong(p["ks"], p["exponent"]), "normalised Blinn-Phong"),
+        ModelSpec("blinn-phong-classic", BlinnPhong.params,
+                  lambda p: BlinnPhong(p["ks"], p["exponent"], normalized=False),
+                  "classic Blinn-Phong lobe (not physical)"),
+        *_microfacet_specs(GGX, "ggx"),
+        *_microfacet_specs(Beckmann, "beckmann"),
+    ]
+}
+
+
+def _sum_spec(parts: list[ModelSpec]) -> ModelSpec:
+    names = [p.name for p in parts]
+    if len(set(names)) != len(names):
+        raise ValueError(f"model {'+'.join(names)!r} repeats a lobe")
+    params = tuple(
+        dataclasses.replace(p, name=f"{part.name}.{p.name}") for part in parts for p in part.params
+    )
+
+    def build(values):
+        lobes = [
+            part.build({p.name: values[f"{part.name}.{p.name}"] for p in part.params})
+            for part in parts
+        ]
+        return Sum(*lobes)
+
+    return ModelSpec("+".join(names), params, build, " + ".join(p.doc for p in parts))
+
+
+def model_names() -> list[str]:
+    """The names of the single lobes; sums are any `+`-joined list of them."""
+    return list(_LOBES)
+
+
+def get_model(name: str) -> ModelSpec:
+    """The `ModelSpec` for `name` (a lobe name or a `+`-joined sum of lobe names)."""
+    parts = [part.strip() for part in name.split("+")]
+    unknown = [part for part in parts if part not in _LOBES]
+    if unknown:
+        raise ValueError(
+            f"unknown model {', '.join(map(repr, unknown))} in {name!r}; "
+            f"known lobes: {', '.join(_LOBES)} (join with '+')"
+        )
+    if len(parts) == 1:
+        return _LOBES[parts[0]]
+    return _sum_spec([_LOBES[p] for p in parts])
