@@ -8,6 +8,7 @@ Every function here is pure JAX, broadcasts over leading axes and is safe under 
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 
 TINY = 1e-30
@@ -30,12 +31,22 @@ def safe_sqrt(x):
 
 
 def normalize(v):
-    """`v / |v|`; a zero vector maps to `+z` with a finite gradient (double-`where`)."""
+    """`v / |v|`; a zero vector maps to `+z` with a finite gradient (double-`where`).
+
+    A `v` that is already unit to working precision (`| |v|² - 1 | <= 8 ε`) is returned
+    unchanged: rescaling it would only add rounding, which the cancellation in `wi + wo` at
+    `wi ≈ -wo` amplifies by orders of magnitude. The gradient is that of `v / |v|` everywhere.
+    """
     n2 = dot(v, v)
     ok = n2 > TINY
-    safe = jnp.where(ok[..., None], v, jnp.array([0.0, 0.0, 1.0], dtype=v.dtype))
-    unit = safe / jnp.sqrt(dot(safe, safe))[..., None]
-    return jnp.where(ok[..., None], unit, jnp.array([0.0, 0.0, 1.0], dtype=v.dtype))
+    up = jnp.array([0.0, 0.0, 1.0], dtype=v.dtype)
+    safe = jnp.where(ok[..., None], v, up)
+    scale = jax.lax.rsqrt(dot(safe, safe))
+    # Value 1, derivative that of `scale`, where `v` is unit already.
+    unit_scale = 1.0 + (scale - jax.lax.stop_gradient(scale))
+    is_unit = jnp.abs(n2 - 1.0) <= 8 * jnp.finfo(v.dtype).eps
+    unit = safe * jnp.where(is_unit, unit_scale, scale)[..., None]
+    return jnp.where(ok[..., None], unit, up)
 
 
 def reflect(w, n):

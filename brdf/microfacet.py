@@ -112,7 +112,9 @@ class AbstractMicrofacet(AbstractBRDF):
         h = frame.normalize(wi + wo)
         d = self.distribution(h)
         g = self.shadowing_masking(wi, wo, h)
-        fr = self.fresnel(frame.dot(wi, h))
+        # `wo·h` (= `wi·h` for unit inputs), as Mitsuba: where `wi ≈ -wo` the two differ in
+        # float32 by the inputs' rounding amplified by `1/|wi + wo|`.
+        fr = self.fresnel(frame.dot(wo, h))
         scale = d * g / (4.0 * frame.cos_theta(wi) * frame.cos_theta(wo))
         return fr * scale[..., None]
 

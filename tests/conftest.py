@@ -6,9 +6,13 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+import equinox as eqx
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
+
+import brdf
 
 ROOT = Path(__file__).resolve().parents[1]
 SHARED_DATA = ROOT.parent / "shared" / "data"
@@ -44,3 +48,62 @@ def shared_file(relative: str) -> Path:
     if not path.exists():
         pytest.skip(f"shared test data {path} is absent")
     return path
+
+
+# --------------------------------------------------------------------------------------
+# BRDF test helpers: shared compiled functions and the catalogue of models under test
+# --------------------------------------------------------------------------------------
+
+
+@eqx.filter_jit
+def eval_pdf(model, wi, wo):
+    """`(model.eval(wi, wo), model.pdf(wi, wo))`, compiled once per model structure and shape."""
+    return model.eval(wi, wo), model.pdf(wi, wo)
+
+
+@eqx.filter_jit
+def sample(model, wo, u):
+    """`model.sample(wo, u) -> (wi, pdf, weight)`, compiled once per model structure and shape."""
+    return model.sample(wo, u)
+
+
+def cast_model(model, dtype):
+    """`model` with every floating array field converted to `dtype` (e.g. for float64 tests)."""
+    return jax.tree_util.tree_map(
+        lambda x: jnp.asarray(x, dtype) if eqx.is_inexact_array(x) else x, model
+    )
+
+
+def brdf_cases() -> dict:
+    """Readable id -> zero-argument constructor of one model under test.
+
+    Constructors (not models) so that a test builds its model inside its own dtype context.
+    Covers every model class, both forms of Phong and Blinn-Phong, both Smith forms, every
+    Fresnel term, isotropic and anisotropic, smooth and rough, and a sum.
+    """
+    return {
+        "lambert": lambda: brdf.Lambertian([0.8, 0.5, 0.2]),
+        "phong-n10": lambda: brdf.Phong([0.9, 0.6, 0.3], 10.0),
+        "phong-n1000": lambda: brdf.Phong([0.9, 0.6, 0.3], 1000.0),
+        "phong-classic-n10": lambda: brdf.Phong([0.9, 0.6, 0.3], 10.0, normalized=False),
+        "blinn-phong-n10": lambda: brdf.BlinnPhong([0.9, 0.6, 0.3], 10.0),
+        "blinn-phong-n1000": lambda: brdf.BlinnPhong([0.9, 0.6, 0.3], 1000.0),
+        "blinn-phong-classic-n10": lambda: brdf.BlinnPhong(
+            [0.9, 0.6, 0.3], 10.0, normalized=False
+        ),
+        "ggx-a0.05": lambda: brdf.GGX(0.05),
+        "ggx-a0.5-schlick": lambda: brdf.GGX(0.5, fresnel=brdf.Schlick([0.9, 0.6, 0.3])),
+        "ggx-aniso-conductor": lambda: brdf.GGX(
+            0.05, 0.5, fresnel=brdf.Conductor([0.2, 0.9, 1.5], [3.0, 2.5, 1.0])
+        ),
+        "ggx-a0.3-dielectric-hc": lambda: brdf.GGX(
+            0.3, fresnel=brdf.Dielectric(1.5), masking="height-correlated"
+        ),
+        "beckmann-a0.05": lambda: brdf.Beckmann(0.05),
+        "beckmann-a0.5-schlick": lambda: brdf.Beckmann(0.5, fresnel=brdf.Schlick([0.9, 0.6, 0.3])),
+        "beckmann-aniso-hc": lambda: brdf.Beckmann(0.5, 0.05, masking="height-correlated"),
+        "ggx+lambert": lambda: brdf.Sum(
+            brdf.Lambertian([0.5, 0.3, 0.2]),
+            brdf.GGX(0.2, fresnel=brdf.Schlick([0.04, 0.04, 0.04])),
+        ),
+    }
