@@ -104,7 +104,35 @@ class Conductor(AbstractFresnel):
     )
 
     @classmethod
-    def preset(cls, material: str) -> "Conductor":
+    def from_reflectivity(cls, reflectivity, edge_tint) -> Conductor:
+        """The conductor with normal-incidence reflectance `reflectivity` and edge tint
+        `edge_tint` (both RGB in [0, 1]), by the exact mapping of Gulbrandsen 2014 ("Artist
+        friendly metallic Fresnel", JCGT 3(4)):
+
+        `n = g (1-r)/(1+r) + (1-g) (1+√r)/(1-√r)`,
+        `k = sqrt((r (n+1)² - (n-1)²) / (1-r))`.
+
+        Fits use this parametrisation: `(eta, k)` jointly are badly conditioned, `(r, g)` are
+        not, and `r` is exactly the reflectance at normal incidence. Traceable.
+        """
+        r = jnp.clip(as_float_array(reflectivity), 0.0, 1.0 - 1e-6)
+        g = as_float_array(edge_tint)
+        sqrt_r = jnp.sqrt(r)
+        n = g * (1.0 - r) / (1.0 + r) + (1.0 - g) * (1.0 + sqrt_r) / (1.0 - sqrt_r)
+        k = safe_sqrt((r * (n + 1.0) ** 2 - (n - 1.0) ** 2) / (1.0 - r))
+        return cls(eta=n, k=jnp.maximum(k, 1e-3))
+
+    def reflectivity_and_edge_tint(self):
+        """The inverse of `from_reflectivity`: `(r, g)` of this conductor."""
+        n, k = self.eta, self.k
+        r = ((n - 1.0) ** 2 + k * k) / ((n + 1.0) ** 2 + k * k)
+        sqrt_r = jnp.sqrt(r)
+        n_min = (1.0 - r) / (1.0 + r)
+        n_max = (1.0 + sqrt_r) / (1.0 - sqrt_r)
+        return r, (n_max - n) / (n_max - n_min)
+
+    @classmethod
+    def preset(cls, material: str) -> Conductor:
         """The conductor Mitsuba names `material` (`"Au"`, `"Ag"`, `"Cu"`, `"Al"`, ...)."""
         from .mitsuba_interop import conductor_ior
 

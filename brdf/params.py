@@ -6,7 +6,7 @@ so that fitting runs in `R^n`:
 
 | constraint | natural domain | unconstrained map |
 | --- | --- | --- |
-| `Positive(lo, hi)` | `lo <= x <= hi`, `lo > 0` | `x = exp(y)`, clipped into `[lo, hi]` |
+| `Positive(lo, hi)` | `lo <= x <= hi`, `lo > 0` | `x = exp(y)` |
 | `UnitInterval()` | `0 <= x <= 1` | `x = sigmoid(y)` |
 | `Interval(lo, hi)` | `lo <= x <= hi` | `x = lo + (hi - lo) sigmoid(y)` |
 """
@@ -39,7 +39,11 @@ def is_concrete(x) -> bool:
 
 @dataclasses.dataclass(frozen=True)
 class Constraint:
-    """Base class of parameter constraints: a closed interval `[lo, hi]` of natural values."""
+    """Base class of parameter constraints: a closed interval `[lo, hi]` of natural values.
+
+    `from_unconstrained` maps all of `R` into the domain, or (for `Positive`) into `(0, inf)`;
+    `clip` brings a value into the domain.
+    """
 
     lo: float
     hi: float
@@ -54,9 +58,12 @@ class Constraint:
             idx = tuple(int(i) for i in np.argwhere(bad)[0])
             where = f" at index {idx}" if v.ndim else ""
             raise ValueError(
-                f"parameter {name!r} = {v[idx] if v.ndim else float(v)!r}{where} is outside "
+                f"parameter {name!r} = {float(v[idx])!r}{where} is outside "
                 f"its domain {self.describe()}"
             )
+
+    def clip(self, x):
+        return jnp.clip(x, self.lo, self.hi)
 
     def describe(self) -> str:
         return f"[{self.lo:g}, {self.hi:g}]"
@@ -79,7 +86,9 @@ class Positive(Constraint):
         return jnp.log(jnp.clip(x, self.lo, self.hi))
 
     def from_unconstrained(self, y):
-        return jnp.clip(jnp.exp(y), self.lo, self.hi)
+        # Not clipped: a clip would zero the gradient and trap a solver on the bound. Fits
+        # clip their reported values into [lo, hi] (and flag the bound) at the end.
+        return jnp.exp(y)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -13,7 +13,7 @@ constraints) and a `build(params) -> AbstractBRDF`. Sums are named by joining lo
 | `blinn-phong-classic` | `BlinnPhong(normalized=False)` | `ks`, `exponent` |
 | `ggx`, `beckmann` | isotropic microfacet, Schlick Fresnel | `alpha`, `f0` |
 | `ggx-aniso`, `beckmann-aniso` | anisotropic microfacet, Schlick Fresnel | `alpha_u`, `alpha_v`, `f0` |
-| `ggx-conductor`, `beckmann-conductor` | isotropic microfacet, conductor Fresnel | `alpha`, `eta`, `k` |
+| `ggx-conductor`, `beckmann-conductor` | isotropic microfacet, exact conductor Fresnel from reflectivity and edge tint (`Conductor.from_reflectivity`) | `alpha`, `reflectivity`, `edge_tint` |
 """
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ from .blinn_phong import BlinnPhong
 from .fresnel import Conductor, Schlick
 from .lambertian import Lambertian
 from .microfacet import ALPHA_CONSTRAINT, Beckmann, GGX
-from .params import ParamSpec
+from .params import ParamSpec, UnitInterval
 from .phong import Phong
 from .sum import Sum
 
@@ -65,7 +65,10 @@ _ALPHA = ParamSpec("alpha", (), ALPHA_CONSTRAINT, 0.1, "isotropic roughness")
 _ALPHA_U = dataclasses.replace(_ALPHA, name="alpha_u", doc="roughness along x")
 _ALPHA_V = dataclasses.replace(_ALPHA, name="alpha_v", doc="roughness along y")
 _F0 = Schlick.params[0]
-_CONDUCTOR = Conductor.params
+_REFLECTIVITY = ParamSpec("reflectivity", (3,), UnitInterval(), 0.9,
+                          "conductor reflectance at normal incidence")
+_EDGE_TINT = ParamSpec("edge_tint", (3,), UnitInterval(), 0.8,
+                       "conductor edge tint (Gulbrandsen 2014)")
 
 
 def _microfacet_specs(cls, prefix: str) -> list[ModelSpec]:
@@ -84,8 +87,9 @@ def _microfacet_specs(cls, prefix: str) -> list[ModelSpec]:
         ),
         ModelSpec(
             f"{prefix}-conductor",
-            (_ALPHA, *_CONDUCTOR),
-            lambda p: cls(p["alpha"], fresnel=Conductor(p["eta"], p["k"])),
+            (_ALPHA, _REFLECTIVITY, _EDGE_TINT),
+            lambda p: cls(p["alpha"], fresnel=Conductor.from_reflectivity(
+                p["reflectivity"], p["edge_tint"])),
             f"isotropic {cls.__name__}, exact conductor Fresnel",
         ),
     ]

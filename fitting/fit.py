@@ -1,0 +1,384 @@
+"""Fitting BRDF models to measurement samples: `fit` and `fit_batch`.
+
+A fit minimises one loss of `fitting.losses` over the model's parameters in unconstrained
+coordinates (`fitting.parametrize`), from several starting points, and keeps the best.
+
+**One compiled solve.** For the optimistix solvers, the solve of one start is `vmap`-ed over
+starts and over sample sets, jit-compiled ahead of time once per (model, loss, solver, sample
+size class, starts, batch size), and cached: sample sets are padded with zero-weight samples to
+a size class (`size_class`), so the 2nd, 3rd, ... fit of the same shape pays no compile time.
+The nlopt solvers call a compiled objective (and gradient) per sample set, and are polished
+by the compiled `lm` solve (global methods: to the last digits; local ones: one step, which
+also yields the diagnostics).
+
+```python
+from fitting import fit, load
+result = fit("ggx", load("gold.npz"), loss="log", solver="lm", starts=16)
+print(result.summary())
+```
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from typing import TYPE_CHECKING, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import nlopt
+import numpy as np
+import optimistix as optx
+
+from brdf import ModelSpec
+
+from .lm import levenberg_marquardt
+from .losses import LOSSES, all_losses, residuals
+from .parametrize import Parametrization
+from .result import FitResult
+from .solvers import NLOPT_RESULTS, optimistix_solver, result_code, result_name, solver_info
+
+if TYPE_CHECKING:
+    from .samples import Samples
+
+START_LOGIT_SPAN = 3.0  # random starts draw logistic coordinates from [-3, 3]
+NLOPT_MAXEVAL = 2000
+
+
+class FitData(NamedTuple):
+    """Padded sample arrays with a leading batch axis: `wi, wo, value (B, N, 3)`,
+    `weight (B, N)`; padding samples have weight 0 and directions `+z`."""
+
+    wi: jax.Array
+    wo: jax.Array
+    value: jax.Array
+    weight: jax.Array
+
+
+def size_class(n: int, minimum: int = 64) -> int:
+    """The padded size for `n` samples: the smallest `2^k` or `3 · 2^(k-1)` >= `n`."""
+    size = minimum
+    while size < n:
+        size = size * 3 // 2 if size & (size - 1) == 0 else size * 4 // 3
+    return size
+
+
+def _pad(samples: Samples, size: int):
+    n = len(samples)
+    pad = size - n
+    up = np.tile(np.array([[0.0, 0.0, 1.0]], np.float32), (pad, 1))
+    return (
+        np.concatenate([samples.wi.astype(np.float32), up]),
+        np.concatenate([samples.wo.astype(np.float32), up]),
+        np.concatenate([samples.value.astype(np.float32), np.zeros((pad, 3), np.float32)]),
+        np.concatenate([samples.weight.astype(np.float32), np.zeros(pad, np.float32)]),
+    )
+
+
+def stack_samples(sets: Sequence[Samples], size: int) -> FitData:
+    """Pad every sample set to `size` and stack them into a `FitData` batch."""
+    cols = list(zip(*[_pad(s, size) for s in sets], strict=True))
+    return FitData(*[jnp.asarray(np.stack(c)) for c in cols])
+
+
+def check_fittable(samples: Samples, name: str) -> None:
+    """Raise a clear `ValueError` when a sample set carries nothing to fit."""
+    if len(samples) == 0:
+        raise ValueError(f"{name}: the sample set is empty")
+    if not np.any(samples.weight > 0):
+        raise ValueError(f"{name}: every sample has weight 0")
+    if not np.any(samples.value > 0):
+        raise ValueError(f"{name}: all sample values are zero; there is nothing to fit")
+
+
+def initial_points(param: Parametrization, starts: int, seed: int, init: dict | None = None):
+    """`(starts, P)` unconstrained starting points: the first is `init` (or the model's
+    defaults); the others are drawn uniformly from the search box, logistic coordinates from
+    `[-3, 3]`, log coordinates over the whole range (log-uniform roughness and exponents)."""
+    first = np.asarray(param.pack({**param.spec.defaults(), **(init or {})}), dtype=np.float32)
+    lo, hi = param.box()
+    logistic = (lo == -hi)
+    lo = np.where(logistic, -START_LOGIT_SPAN, lo)
+    hi = np.where(logistic, START_LOGIT_SPAN, hi)
+    rng = np.random.default_rng(seed)
+    rest = rng.uniform(lo, hi, size=(max(starts - 1, 0), param.size)).astype(np.float32)
+    return np.concatenate([first[None], rest])
+
+
+# -------------------------------------------------------------------------------------------
+# the compiled pieces
+# -------------------------------------------------------------------------------------------
+
+
+def _residual_fn(param: Parametrization, loss: str):
+    def fn(y, data):
+        wi, wo, value, weight = data
+        model_value = param.build(y).eval(wi, wo)
+        return residuals(loss, model_value, value, wi[:, 2], weight)
+
+    return fn
+
+
+def _diagnostics(param: Parametrization, loss: str, y, data):
+    """All losses, and the Jacobian-based uncertainty and rank, at the optimum `y`."""
+    wi, wo, value, weight = data
+    fn = _residual_fn(param, loss)
+    r = fn(y, data)
+    jac = jax.jacfwd(fn)(y, data)
+    jtj = jac.T @ jac
+    evals, evecs = jnp.linalg.eigh(jtj)
+    null = evals <= 1e-7 * jnp.maximum(jnp.max(evals), 1e-30)
+    inv_evals = jnp.where(null, 0.0, 1.0 / jnp.where(null, 1.0, evals))
+    var_y = jnp.sum(evecs**2 * inv_evals[None, :], axis=1)
+    undetermined = jnp.any(null[None, :] & (jnp.abs(evecs) > 1e-3), axis=1)
+    n_eff = 3.0 * jnp.sum(weight > 0)
+    s2 = jnp.sum(r * r) / jnp.maximum(n_eff - y.shape[0], 1.0)
+
+    def flat_natural(z):
+        return jnp.concatenate([jnp.ravel(v) for v in param.unpack(z).values()])
+
+    dx_dy = jnp.diag(jax.jacfwd(flat_natural)(y))
+    sigma = jnp.abs(dx_dy) * jnp.sqrt(s2 * var_y)
+    sigma = jnp.where(undetermined, jnp.inf, sigma)
+    model_value = param.build(y).eval(wi, wo)
+    losses = all_losses(model_value, value, wi[:, 2], weight)
+    return losses, sigma, jnp.sum(~null)
+
+
+def _local_solve(fn, solver_name: str, max_steps: int):
+    """`(y0, data) -> (y, steps, result code)` for a JAX or optimistix solver name."""
+    if solver_name == "lm":
+        return lambda y0, data: levenberg_marquardt(fn, y0, data, max_steps=max_steps)
+    solver = optimistix_solver(solver_name)
+
+    def solve(y0, data):
+        sol = optx.least_squares(fn, solver, y0, args=data, max_steps=max_steps, throw=False)
+        return sol.value, sol.stats["num_steps"], result_code(sol.result)
+
+    return solve
+
+
+def _make_lsq(param: Parametrization, loss: str, solver_name: str, max_steps: int):
+    fn = _residual_fn(param, loss)
+    solve = _local_solve(fn, solver_name, max_steps)
+
+    def one_start(y0, data):
+        y, steps, code = solve(y0, data)
+        r = fn(y, data)
+        obj = jnp.sum(r * r)
+        finite = jnp.all(jnp.isfinite(y)) & jnp.isfinite(obj)
+        return y, jnp.where(finite, obj, jnp.inf), steps, code
+
+    def one_set(y0s, data):
+        ys, objs, steps, codes = jax.vmap(one_start, in_axes=(0, None))(y0s, data)
+        best = jnp.argmin(objs)
+        y = ys[best]
+        losses, sigma, rank = _diagnostics(param, loss, y, data)
+        return y, objs[best], steps[best], codes[best], losses, sigma, rank
+
+    return jax.jit(jax.vmap(one_set))
+
+
+def _make_objective(param: Parametrization, loss: str):
+    fn = _residual_fn(param, loss)
+
+    def objective(y, data):
+        r = fn(y, data)
+        return jnp.sum(r * r)
+
+    return jax.jit(jax.value_and_grad(objective))
+
+
+_COMPILED: dict[tuple, object] = {}
+
+
+def _compiled(key: tuple, make, *args):
+    """The AOT-compiled function for `key` and the seconds its compile took now (0 if
+    cached)."""
+    if key in _COMPILED:
+        return _COMPILED[key], 0.0
+    t0 = time.perf_counter()
+    compiled = make().lower(*args).compile()
+    _COMPILED[key] = compiled
+    return compiled, time.perf_counter() - t0
+
+
+def clear_cache() -> None:
+    """Forget every compiled solve (for measuring compile times)."""
+    _COMPILED.clear()
+
+
+# -------------------------------------------------------------------------------------------
+# public API
+# -------------------------------------------------------------------------------------------
+
+
+def fit(model: str | ModelSpec, samples: Samples, **options) -> FitResult:
+    """Fit one model to one sample set; the options are those of `fit_batch`."""
+    return fit_batch(model, [samples], **options)[0]
+
+
+def fit_batch(
+    model: str | ModelSpec,
+    sample_sets: Sequence[Samples],
+    *,
+    loss: str = "log",
+    solver: str = "lm",
+    starts: int = 8,
+    seed: int = 0,
+    max_steps: int = 256,
+    init: dict | None = None,
+    size: int | None = None,
+) -> list[FitResult]:
+    """Fit `model` to every sample set in one compiled, batched solve.
+
+    **Arguments:**
+
+    - `model`: a registry name (`"ggx+lambert"`) or a `brdf.ModelSpec`.
+    - `sample_sets`: the `Samples` to fit (each gets its own parameters).
+    - `loss`: the optimised loss, one of `fitting.losses.LOSSES`.
+    - `solver`: a name of `fitting.solvers.SOLVERS`.
+    - `starts`: number of starting points per set (the best result is kept).
+    - `seed`: seed of the random starts (and of nlopt's stochastic methods).
+    - `max_steps`: step limit of the optimistix solvers.
+    - `init`: natural parameter values for the first start (defaults: the model's).
+    - `size`: padded sample count (default `size_class` of the largest set).
+
+    **Returns:** one `FitResult` per sample set, in order.
+    """
+    if loss not in LOSSES:
+        raise ValueError(f"unknown loss {loss!r}; known: {', '.join(LOSSES)}")
+    info = solver_info(solver)
+    param = Parametrization.of(model)
+    names = [s.meta.get("source", f"sample set {i}") for i, s in enumerate(sample_sets)]
+    for s, name in zip(sample_sets, names, strict=True):
+        check_fittable(s, str(name))
+    size = size or size_class(max(len(s) for s in sample_sets))
+    data = stack_samples(sample_sets, size)
+    batch = len(sample_sets)
+    y0 = initial_points(param, starts, seed, init)
+
+    if info.library in ("jax", "optimistix"):
+        y0s = jnp.broadcast_to(jnp.asarray(y0), (batch,) + y0.shape)
+        out, t_compile, t_run = _run_lsq(param, loss, solver, max_steps, y0s, data)
+        evals = np.zeros(batch, dtype=int)
+        statuses = [result_name(int(c)) for c in out[3]]
+    else:
+        out, t_compile, t_run, evals, statuses = _run_nlopt(
+            param, loss, info, max_steps, y0, data, seed)
+
+    y, obj, steps, _, losses, sigma, rank = out
+    y, obj, steps, sigma, rank = map(np.asarray, (y, obj, steps, sigma, rank))
+    losses = {k: np.asarray(v) for k, v in losses.items()}
+    results = []
+    for b, samples in enumerate(sample_sets):
+        results.append(_result(param, loss, solver, samples, names[b], y0, y[b], obj[b],
+                               int(steps[b]) + int(evals[b]), statuses[b],
+                               {k: float(v[b]) for k, v in losses.items()}, sigma[b],
+                               int(rank[b]), t_compile, t_run / batch, starts, batch))
+    return results
+
+
+def _run_lsq(param, loss, solver, max_steps, y0s, data):
+    key = ("lsq", param.spec.name, loss, solver, max_steps, y0s.shape, data.wi.shape)
+    compiled, t_compile = _compiled(
+        key, lambda: _make_lsq(param, loss, solver, max_steps), y0s, data)
+    t0 = time.perf_counter()
+    out = jax.block_until_ready(compiled(y0s, data))
+    return out, t_compile, time.perf_counter() - t0
+
+
+def _run_nlopt(param, loss, info, max_steps, y0, data, seed):
+    """nlopt stage per sample set (global: one run from the default start; local: every
+    start), then an `lm` polish of global results, batched over the sets."""
+    one = jax.tree_util.tree_map(lambda a: a[0], data)
+    vg, t_compile = _compiled(("vg", param.spec.name, loss, one.wi.shape),
+                              lambda: _make_objective(param, loss), jnp.asarray(y0[0]), one)
+    lo, hi = param.box()
+    t0 = time.perf_counter()
+    best_y, evals, statuses = [], [], []
+    for b in range(data.wi.shape[0]):
+        data_b = jax.tree_util.tree_map(lambda a, b=b: a[b], data)
+        points = y0[:1] if info.is_global else y0
+        runs = [_nlopt_run(vg, data_b, info, np.clip(p, lo, hi), lo, hi, seed) for p in points]
+        y, value, n, status = min(runs, key=lambda r: r[1])
+        best_y.append(y)
+        evals.append(sum(r[2] for r in runs))
+        statuses.append(status)
+    t_stage = time.perf_counter() - t0
+    polish_steps = max_steps if info.is_global else 1
+    y_start = jnp.asarray(np.stack(best_y)[:, None, :], dtype=jnp.float32)
+    out, t_compile_lm, t_lm = _run_lsq(param, loss, "lm", polish_steps, y_start, data)
+    return out, t_compile + t_compile_lm, t_stage + t_lm, np.array(evals), statuses
+
+
+def _nlopt_run(vg, data, info, y0, lo, hi, seed):
+    """One nlopt optimisation; returns the best point it evaluated (nlopt loses it when it
+    raises, e.g. on round-off), its value, the evaluation count and the status."""
+    nlopt.srand(seed)
+    opt = nlopt.opt(info.algorithm, y0.size)
+    opt.set_lower_bounds(lo)
+    opt.set_upper_bounds(hi)
+    best = {"y": y0.astype(np.float64), "value": np.inf, "evals": 0}
+
+    def objective(y, grad):
+        value, g = vg(jnp.asarray(y, dtype=jnp.float32), data)
+        if grad.size:
+            grad[:] = np.asarray(g, dtype=np.float64)
+        value = float(value)
+        best["evals"] += 1
+        if np.isfinite(value) and value < best["value"]:
+            best.update(y=np.array(y, dtype=np.float64), value=value)
+        return value if np.isfinite(value) else 1e30
+
+    opt.set_min_objective(objective)
+    if info.algorithm == nlopt.G_MLSL_LDS:
+        local = nlopt.opt(nlopt.LD_LBFGS, y0.size)
+        local.set_ftol_rel(1e-7)
+        opt.set_local_optimizer(local)
+    opt.set_maxeval(NLOPT_MAXEVAL)
+    opt.set_ftol_rel(1e-7)
+    opt.set_xtol_rel(1e-6)
+    try:
+        opt.optimize(y0.astype(np.float64))
+        status = NLOPT_RESULTS.get(opt.last_optimize_result(), "other")
+    except nlopt.RoundoffLimited:
+        status = "roundoff_limited"
+    return best["y"], best["value"], best["evals"], status
+
+
+def _result(param, loss, solver, samples, source, y0, y, obj, iterations, status, losses,
+            sigma, rank, t_compile, t_run, starts, batch) -> FitResult:
+    flags = []
+    if not np.isfinite(obj):
+        flags.append("nonfinite: every start failed; parameters are the first start's")
+        y = y0[0]
+        status = "failed"
+    if rank < param.size or np.count_nonzero(samples.weight > 0) * 3 < param.size:
+        flags.append(f"underdetermined: Jacobian rank {rank} < {param.size} parameters")
+    natural = {p.name: np.asarray(p.constraint.clip(v))
+               for p, v in zip(param.spec.params, param.unpack(jnp.asarray(y)).values(),
+                               strict=True)}
+    sig, i = {}, 0
+    for p in param.spec.params:
+        sig[p.name] = sigma[i : i + p.size].reshape(p.shape)
+        i += p.size
+    return FitResult(
+        model=param.spec.name,
+        params={k: v.tolist() for k, v in natural.items()},
+        losses=losses,
+        loss=loss,
+        solver=solver,
+        iterations=iterations,
+        status=status,
+        converged=status in ("successful", "ftol_reached", "xtol_reached", "stopval_reached"),
+        time_compile=t_compile,
+        time_run=t_run,
+        on_bound=param.on_bound(natural),
+        uncertainty={k: v.tolist() for k, v in sig.items()},
+        flags=flags,
+        num_samples=len(samples),
+        starts=starts,
+        batch_size=batch,
+        source=str(source),
+    )

@@ -1,0 +1,94 @@
+"""Flat unconstrained parameter vectors for a registry model.
+
+Fitting works in `R^P`: every parameter of a `brdf.ModelSpec` maps through its constraint
+(log for roughness, exponents and indices of refraction; logistic for quantities in [0, 1]),
+and the `P = spec.num_params` scalars (an RGB parameter counts 3) are concatenated in the
+order of `spec.params`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import jax.numpy as jnp
+import numpy as np
+
+from brdf import ModelSpec, get_model
+from brdf.params import Interval, Positive
+
+# Box of the unconstrained coordinates used by the global (bounded) solvers and to draw
+# random starts: logistic coordinates within ±LOGIT_BOX cover [4.5e-5, 1 - 4.5e-5] of the
+# interval; log coordinates span the constraint's range, capped at POSITIVE_CAP.
+LOGIT_BOX = 10.0
+POSITIVE_CAP = 1e4
+
+
+@dataclasses.dataclass(frozen=True)
+class Parametrization:
+    """Maps between natural parameter dicts and flat unconstrained vectors of one model."""
+
+    spec: ModelSpec
+
+    @classmethod
+    def of(cls, model: str | ModelSpec) -> Parametrization:
+        return cls(get_model(model) if isinstance(model, str) else model)
+
+    @property
+    def size(self) -> int:
+        return self.spec.num_params
+
+    def names(self) -> list[str]:
+        """One label per scalar: `alpha`, `f0[0]`, `f0[1]`, ... (RGB entries indexed)."""
+        out = []
+        for p in self.spec.params:
+            out += [p.name] if p.shape == () else [f"{p.name}[{i}]" for i in range(p.size)]
+        return out
+
+    def unpack(self, y) -> dict:
+        """Natural parameter dict from an unconstrained vector `(P,)` (traceable)."""
+        out, i = {}, 0
+        for p in self.spec.params:
+            chunk = y[i : i + p.size]
+            out[p.name] = p.constraint.from_unconstrained(chunk.reshape(p.shape))
+            i += p.size
+        return out
+
+    def pack(self, params: dict):
+        """Unconstrained vector `(P,)` from a natural parameter dict."""
+        parts = [
+            jnp.ravel(p.constraint.to_unconstrained(jnp.broadcast_to(
+                jnp.asarray(params[p.name], dtype=jnp.result_type(float)), p.shape)))
+            for p in self.spec.params
+        ]
+        return jnp.concatenate(parts)
+
+    def build(self, y):
+        """The `brdf` model for an unconstrained vector (traceable)."""
+        return self.spec.build(self.unpack(y))
+
+    def box(self) -> tuple[np.ndarray, np.ndarray]:
+        """Bounds `(lower, upper)` of the unconstrained coordinates for bounded solvers."""
+        lo, hi = [], []
+        for p in self.spec.params:
+            c = p.constraint
+            if isinstance(c, Positive):
+                a, b = math.log(c.lo), math.log(min(c.hi, POSITIVE_CAP))
+            elif isinstance(c, Interval):
+                a, b = -LOGIT_BOX, LOGIT_BOX
+            else:
+                raise TypeError(f"no unconstrained box for constraint {c!r} of {p.name!r}")
+            lo += [a] * p.size
+            hi += [b] * p.size
+        return np.array(lo), np.array(hi)
+
+    def on_bound(self, params: dict, fraction: float = 0.01) -> list[str]:
+        """Names of the scalar parameters that ended on a bound: their unconstrained
+        coordinate lies within `fraction` of the box width of the box's edge (for a [0, 1]
+        quantity that is within ~5e-5 of 0 or 1; for a roughness, within ~10 % of its
+        lower limit)."""
+        y = np.asarray(self.pack(params))
+        lo, hi = self.box()
+        tol = fraction * (hi - lo)
+        hit = (y <= lo + tol) | (y >= hi - tol)
+        return [name for name, h in zip(self.names(), hit, strict=True) if h]

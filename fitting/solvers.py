@@ -1,0 +1,120 @@
+"""The solvers behind one interface: names, kinds and their optimistix / nlopt objects.
+
+| name | library | kind | gradient |
+| --- | --- | --- | --- |
+| `lm` | `fitting.lm` (pure JAX Levenberg-Marquardt) | local least squares | Jacobian from JAX |
+| `optx-lm` | optimistix `LevenbergMarquardt` | local least squares | Jacobian from JAX |
+| `dogleg` | optimistix `Dogleg` | local least squares | Jacobian from JAX |
+| `gauss-newton` | optimistix `GaussNewton` | local least squares | Jacobian from JAX |
+| `bfgs` | optimistix `BFGS` | local minimisation of `Σ r²` | gradient from JAX |
+| `direct-l` | nlopt `GN_DIRECT_L` | global, bounded, then `lm` polish | none |
+| `crs2-lm` | nlopt `GN_CRS2_LM` | global, bounded, then `lm` polish | none |
+| `isres` | nlopt `GN_ISRES` | global, bounded, then `lm` polish | none |
+| `mlsl-lds` | nlopt `G_MLSL_LDS` with `LD_LBFGS` local searches | global, then `lm` polish | JAX |
+| `bobyqa` | nlopt `LN_BOBYQA` | local, bounded | none |
+| `lbfgs` | nlopt `LD_LBFGS` | local, bounded | JAX |
+
+The JAX and optimistix solvers run inside one compiled, `vmap`-ed solve over starts and sample sets;
+the nlopt ones call a compiled JAX objective from nlopt's C loop, one sample set at a time.
+Global nlopt stages search the box of `Parametrization.box()` and are polished by `lm`,
+since derivative-free global methods stop short of the last digits.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax.numpy as jnp
+import nlopt
+import optimistix as optx
+
+RTOL = 1e-5
+ATOL = 1e-8
+
+
+@dataclasses.dataclass(frozen=True)
+class SolverInfo:
+    name: str
+    library: str  # "jax" (fitting.lm), "optimistix" or "nlopt"
+    is_global: bool
+    needs_gradient: bool
+    algorithm: int | None = None  # the nlopt algorithm constant
+
+
+SOLVERS = {
+    s.name: s
+    for s in [
+        SolverInfo("lm", "jax", False, True),
+        SolverInfo("optx-lm", "optimistix", False, True),
+        SolverInfo("dogleg", "optimistix", False, True),
+        SolverInfo("gauss-newton", "optimistix", False, True),
+        SolverInfo("bfgs", "optimistix", False, True),
+        SolverInfo("direct-l", "nlopt", True, False, nlopt.GN_DIRECT_L),
+        SolverInfo("crs2-lm", "nlopt", True, False, nlopt.GN_CRS2_LM),
+        SolverInfo("isres", "nlopt", True, False, nlopt.GN_ISRES),
+        SolverInfo("mlsl-lds", "nlopt", True, True, nlopt.G_MLSL_LDS),
+        SolverInfo("bobyqa", "nlopt", False, False, nlopt.LN_BOBYQA),
+        SolverInfo("lbfgs", "nlopt", False, True, nlopt.LD_LBFGS),
+    ]
+}
+
+
+def solver_info(name: str) -> SolverInfo:
+    try:
+        return SOLVERS[name]
+    except KeyError:
+        raise ValueError(f"unknown solver {name!r}; known: {', '.join(SOLVERS)}") from None
+
+
+def optimistix_solver(name: str):
+    """A fresh optimistix solver object for an optimistix solver name."""
+    if name == "optx-lm":
+        return optx.LevenbergMarquardt(rtol=RTOL, atol=ATOL)
+    if name == "dogleg":
+        return optx.Dogleg(rtol=RTOL, atol=ATOL)
+    if name == "gauss-newton":
+        return optx.GaussNewton(rtol=RTOL, atol=ATOL)
+    if name == "bfgs":
+        return optx.BFGS(rtol=RTOL, atol=ATOL)
+    raise ValueError(f"{name!r} is not an optimistix solver")
+
+
+# Termination names of optimistix, in the order `result_code` encodes them.
+OPTX_RESULTS = (
+    "successful",
+    "max_steps_reached",
+    "nonlinear_max_steps_reached",
+    "nonlinear_divergence",
+    "nonfinite",
+    "singular",
+    "breakdown",
+    "stagnation",
+)
+
+
+def result_code(result):
+    """Index into `OPTX_RESULTS` of an optimistix `RESULTS` value (traceable); unknown
+    results map to the last index + 1 (`"other"`)."""
+    hits = [result == getattr(optx.RESULTS, name) for name in OPTX_RESULTS]
+    codes = jnp.arange(len(OPTX_RESULTS))
+    stacked = jnp.stack(hits)
+    return jnp.where(jnp.any(stacked), jnp.sum(jnp.where(stacked, codes, 0)), len(OPTX_RESULTS))
+
+
+def result_name(code: int) -> str:
+    return OPTX_RESULTS[code] if code < len(OPTX_RESULTS) else "other"
+
+
+NLOPT_RESULTS = {
+    1: "successful",
+    2: "stopval_reached",
+    3: "ftol_reached",
+    4: "xtol_reached",
+    5: "maxeval_reached",
+    6: "maxtime_reached",
+    -1: "failure",
+    -2: "invalid_args",
+    -3: "out_of_memory",
+    -4: "roundoff_limited",
+    -5: "forced_stop",
+}
