@@ -53,8 +53,9 @@ def save(samples: Samples, path: str | os.PathLike) -> Path:
     table = np.column_stack([ti, pi, to, po, samples.value, samples.weight])
     buf = io.StringIO()
     buf.write(f"{_META} {json.dumps(samples.meta)}\n")
-    np.savetxt(buf, table, fmt="%.17g", delimiter=",", header=",".join((*COLUMNS, WEIGHT)),
-               comments="")
+    np.savetxt(
+        buf, table, fmt="%.17g", delimiter=",", header=",".join((*COLUMNS, WEIGHT)), comments=""
+    )
     with atomic_path(path) as tmp:
         tmp.write_text(buf.getvalue())
     return path
@@ -85,7 +86,7 @@ def load(path: str | os.PathLike, drop_below_horizon: bool = False) -> Samples:
     meta = {}
     if lines and lines[0].startswith(_META):
         try:
-            meta = json.loads(lines.pop(0)[len(_META):])
+            meta = json.loads(lines.pop(0)[len(_META) :])
         except json.JSONDecodeError as exc:
             raise ValueError(f"{path}: line 1: metadata is not valid JSON ({exc})") from None
     if not lines:
@@ -107,8 +108,12 @@ def load(path: str | os.PathLike, drop_below_horizon: bool = False) -> Samples:
         share = int(above.sum()) if drop_below_horizon else len(data)
         weight = np.full(len(data), (2.0 * np.pi) ** 2 / max(share, 1))
         meta = {**meta, "weights": "equal"}
-    meta = {"source": {"kind": "csv", "path": str(path.resolve())}, "mode": "measured",
-            "created": now(), **meta}
+    meta = {
+        "source": {"kind": "csv", "path": str(path.resolve())},
+        "mode": "measured",
+        "created": now(),
+        **meta,
+    }
     build = Samples.above_horizon if drop_below_horizon else Samples
     try:
         return build(wi, wo, data[:, 4:7], weight, meta)

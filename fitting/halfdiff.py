@@ -75,8 +75,8 @@ def cell_index(theta_h, theta_d, phi_d, cells=MERL_CELLS):
     i_d = np.floor(theta_d / (np.pi / 2) * n_d)
     phi_d = np.where(phi_d < 0, phi_d + np.pi, phi_d)
     i_p = np.floor(phi_d / np.pi * n_p)
-    clamp = [np.clip(i, 0, n - 1).astype(np.int64) for i, n in zip((i_h, i_d, i_p), cells)]
-    return tuple(clamp)
+    indices = zip((i_h, i_d, i_p), cells, strict=True)
+    return tuple(np.clip(i, 0, n - 1).astype(np.int64) for i, n in indices)
 
 
 def cell_centres(cells=MERL_CELLS):

@@ -47,7 +47,7 @@ _ARRAYS = ("wi", "wo", "value", "weight")
 
 def now() -> str:
     """The current time, ISO 8601 in UTC (the `created` field of the metadata)."""
-    return datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
+    return datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")
 
 
 def _first(mask: np.ndarray) -> int:

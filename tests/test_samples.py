@@ -3,8 +3,6 @@ half/difference coordinates they rest on."""
 
 from __future__ import annotations
 
-import json
-
 import numpy as np
 import pytest
 from conftest import random_hemisphere
@@ -192,7 +190,10 @@ def test_atomic_path_leaves_nothing_on_failure(tmp_path):
         raise RuntimeError("boom")
     assert target.read_text() == "old"
     assert [p.name for p in tmp_path.iterdir()] == ["out.npz"]
-    with pytest.raises(FileNotFoundError, match="does not exist"), atomic_path(tmp_path / "no" / "x"):
+    with (
+        pytest.raises(FileNotFoundError, match="does not exist"),
+        atomic_path(tmp_path / "no" / "x"),
+    ):
         pass
 
 
@@ -294,7 +295,9 @@ def test_csv_round_trip(rng, tmp_path):
     s = Samples(**make(rng, 200))
     t = csv_format.load(csv_format.save(s, tmp_path / "s.csv"))
     assert np.array_equal(t.value, s.value) and np.array_equal(t.weight, s.weight)
-    assert np.allclose(t.wi, s.wi, atol=1e-13, rtol=0) and np.allclose(t.wo, s.wo, atol=1e-13, rtol=0)
+    assert np.allclose(t.wi, s.wi, atol=1e-13, rtol=0) and np.allclose(
+        t.wo, s.wo, atol=1e-13, rtol=0
+    )
     assert t.meta == s.meta
 
 
@@ -322,7 +325,9 @@ def test_csv_errors(tmp_path):
     with pytest.raises(ValueError, match="h.csv: header 'ti,pi,to,po,r,g,b'; expected theta_i"):
         csv_format.load(bad_header)
     bad_number = tmp_path / "n.csv"
-    bad_number.write_text("theta_i,phi_i,theta_o,phi_o,r,g,b\n10,0,20,180,0.1,0.2,0.3\n10,0,x,1,1,1,1\n")
+    bad_number.write_text(
+        "theta_i,phi_i,theta_o,phi_o,r,g,b\n10,0,20,180,0.1,0.2,0.3\n10,0,x,1,1,1,1\n"
+    )
     with pytest.raises(ValueError, match="n.csv: data rows .*could not convert string 'x'"):
         csv_format.load(bad_number)
     negative = tmp_path / "neg.csv"
