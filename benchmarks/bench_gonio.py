@@ -43,9 +43,7 @@ def bench_eval() -> dict:
 
 def bench_image() -> dict:
     start = time.perf_counter()
-    m = gonio.measure(
-        GOLD, mode="image", lights=8, resolution=256, spp=16, seed=0, progress=False
-    )
+    m = gonio.measure(GOLD, mode="image", lights=8, resolution=256, spp=16, seed=0, progress=False)
     seconds = time.perf_counter() - start
     return {
         "lights": 8,

@@ -12,7 +12,8 @@ Two modes:
   and written as OpenEXR beside the samples.
 
 ```python
-from fitting import gonio, plans, save
+from fitting import gonio
+
 m = gonio.measure({"type": "roughconductor", "alpha": 0.1, "material": "Au"}, plan="uniform")
 gonio.save_measurement(m, "gold.npz")
 ```

@@ -177,7 +177,7 @@ def _render_flags(source: Source):
     """Dr.Jit's evaluated mode for Python BSDFs, which cannot run inside symbolic loops."""
     stack = contextlib.ExitStack()
     if source.is_python:
-        import drjit as dr
+        import drjit as dr  # only after `mitsuba()` has chosen the LLVM library
 
         for flag in (
             dr.JitFlag.SymbolicLoops,
