@@ -1,0 +1,200 @@
+"""The BVH against brute force: closest and any hit on random triangle soups (several seeds,
+misses, grazing rays), watertightness on a closed mesh, limits, layout invariants."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from renderer import bvh, shapes
+
+
+def brute_force(tri, o, d, tmin=0.0, tmax=np.inf):
+    """Möller-Trumbore in float64 against every triangle: `(t, index, u, v, margin, gap)`.
+
+    `margin` is the smallest barycentric coordinate of the closest hit (how far inside the
+    triangle it is) and `gap` the distance in `t` to the next hit, so that tests can skip the
+    cases float32 cannot decide."""
+    tri = np.asarray(tri, np.float64)
+    o = np.asarray(o, np.float64)[:, None]
+    d = np.asarray(d, np.float64)[:, None]
+    v0, e1, e2 = tri[:, 0], tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
+    p = np.cross(d, e2[None])
+    det = (e1[None] * p).sum(-1)
+    ok_det = np.abs(det) > 1e-14
+    inv = np.where(ok_det, 1.0 / np.where(ok_det, det, 1.0), 0.0)
+    s = o - v0[None]
+    u = (s * p).sum(-1) * inv
+    q = np.cross(s, e1[None])
+    v = (d * q).sum(-1) * inv
+    t = (e2[None] * q).sum(-1) * inv
+    tmin = np.broadcast_to(np.asarray(tmin, np.float64), (len(o),))[:, None]
+    tmax = np.broadcast_to(np.asarray(tmax, np.float64), (len(o),))[:, None]
+    hit = ok_det & (u >= 0) & (v >= 0) & (u + v <= 1) & (t > tmin) & (t < tmax)
+    t = np.where(hit, t, np.inf)
+    order = np.argsort(t, axis=1)
+    rows = np.arange(len(t))
+    first, second = order[:, 0], order[:, 1] if t.shape[1] > 1 else order[:, 0]
+    t0 = t[rows, first]
+    margin = np.minimum.reduce(
+        [u[rows, first], v[rows, first], 1 - u[rows, first] - v[rows, first]]
+    )
+    gap = np.full(len(t), np.inf)
+    if t.shape[1] > 1:
+        t1 = t[rows, second]
+        gap = np.where(np.isfinite(t1), t1 - np.where(np.isfinite(t0), t0, 0.0), np.inf)
+    index = np.where(np.isfinite(t0), first, -1)
+    return t0, index, u[rows, first], v[rows, first], margin, gap
+
+
+def soup(seed, n=150):
+    rng = np.random.default_rng(seed)
+    centers = rng.uniform(-1, 1, (n, 1, 3))
+    return (centers + rng.normal(scale=0.25, size=(n, 3, 3))).astype(np.float32)
+
+
+def random_rays(seed, n=400):
+    rng = np.random.default_rng(seed + 100)
+    o = rng.uniform(-2, 2, (n, 3))
+    d = rng.normal(size=(n, 3))
+    d[: n // 8] = -o[: n // 8] - rng.uniform(-3, 3, (n // 8, 3))  # some pointing away: misses
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    return o.astype(np.float32), d.astype(np.float32)
+
+
+def check_closest(tree, tri, o, d, tmin=0.0, tmax=np.inf):
+    hit = bvh.intersect(tree, o, d, tmin, tmax)
+    t, index, u, v, margin, gap = brute_force(tri, o, d, tmin, tmax)
+    decided = (margin > 1e-4) | ~np.isfinite(t)
+    decided &= gap > 1e-4 * np.maximum(np.abs(np.where(np.isfinite(t), t, 0)), 1.0)
+    got_t, got_i = np.asarray(hit.t), np.asarray(hit.triangle)
+    assert decided.mean() > 0.9
+    np.testing.assert_array_equal(got_i[decided], index[decided])
+    finite = decided & np.isfinite(t)
+    np.testing.assert_allclose(got_t[finite], t[finite], rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(np.asarray(hit.u)[finite], u[finite], atol=1e-3)
+    np.testing.assert_allclose(np.asarray(hit.v)[finite], v[finite], atol=1e-3)
+    assert np.all(np.isinf(got_t[got_i < 0]))
+    return hit, t, decided
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_closest_and_any_hit_match_brute_force(seed):
+    tri = soup(seed)
+    tree = bvh.build(tri)
+    o, d = random_rays(seed)
+    _, t, decided = check_closest(tree, tri, o, d)
+    assert (~np.isfinite(t[decided])).sum() > 20  # misses were exercised
+    tmax = np.where(np.isfinite(t), t, 1.0) * np.random.default_rng(seed).uniform(0.5, 1.5, len(t))
+    blocked = np.asarray(bvh.occluded(tree, o, d, tmax))
+    t_any = brute_force(tri, o, d, 0.0, tmax)[0]
+    clear_margin = np.abs(tmax - np.where(np.isfinite(t), t, np.inf)) > 1e-4
+    np.testing.assert_array_equal(
+        blocked[decided & clear_margin], np.isfinite(t_any)[decided & clear_margin]
+    )
+
+
+def test_grazing_rays_over_a_grid():
+    n = 12
+    x, y = np.meshgrid(np.linspace(-1, 1, n + 1), np.linspace(-1, 1, n + 1))
+    p = np.stack([x, y, np.zeros_like(x)], -1).reshape(-1, 3)
+    i = (np.arange(n)[:, None] * (n + 1) + np.arange(n)[None]).reshape(-1)
+    faces = np.concatenate(
+        [np.stack([i, i + 1, i + n + 2], 1), np.stack([i, i + n + 2, i + n + 1], 1)]
+    )
+    tri = p[faces].astype(np.float32)
+    rng = np.random.default_rng(7)
+    r = 300
+    o = np.concatenate([rng.uniform(-0.9, 0.9, (r, 2)), rng.uniform(1e-3, 1e-2, (r, 1))], 1)
+    phi = rng.uniform(0, 2 * np.pi, r)
+    dz = -rng.uniform(1e-3, 2e-2, r)
+    d = np.stack([np.cos(phi), np.sin(phi), dz], 1)
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    hit, t, _ = check_closest(bvh.build(tri), tri, o.astype(np.float32), d.astype(np.float32))
+    assert np.isfinite(t).mean() > 0.5
+
+
+def test_closed_mesh_is_watertight():
+    """Rays from inside a closed sphere through its vertices and edge midpoints all hit."""
+    points, faces, _ = shapes.icosphere(1.0, 2)
+    tri = points[faces].astype(np.float32)
+    targets = np.concatenate([points, 0.5 * (points[faces[:, 0]] + points[faces[:, 1]])])
+    o = np.tile(np.float32([0.01, -0.02, 0.03]), (len(targets), 1))
+    d = (targets - o).astype(np.float32)
+    hit = bvh.intersect(bvh.build(tri), o, d)
+    assert np.all(np.asarray(hit.triangle) >= 0)
+    np.testing.assert_allclose(np.asarray(hit.t), 1.0, atol=2e-2)
+    assert np.all(np.asarray(bvh.occluded(bvh.build(tri), o, d, 2.0)))
+
+
+def test_limits_hit_point_and_batch_shape():
+    tri = soup(3, n=40)
+    tree = bvh.build(tri)
+    o, d = random_rays(3, n=48)
+    full, t, _ = check_closest(tree, tri, o, d)
+    finite = np.isfinite(t)
+    closer = bvh.intersect(tree, o, d, 0.0, np.where(finite, 0.5 * t, 1.0))
+    assert np.all(np.asarray(closer.triangle)[finite] == -1)
+    beyond = np.where(finite, t * 1.001, 0.0).astype(np.float32)
+    check_closest(tree, tri, o, d, beyond, np.inf)
+    found = np.asarray(full.triangle) >= 0
+    corners = tri[np.asarray(full.triangle)[found]]
+    u, v = np.asarray(full.u)[found, None], np.asarray(full.v)[found, None]
+    point = (1 - u - v) * corners[:, 0] + u * corners[:, 1] + v * corners[:, 2]
+    np.testing.assert_allclose(point, o[found] + t[found, None] * d[found], atol=1e-4)
+    batched = bvh.intersect(tree, o.reshape(6, 8, 3), d.reshape(6, 8, 3))
+    assert batched.t.shape == (6, 8)
+    np.testing.assert_array_equal(
+        np.asarray(batched.triangle).reshape(-1), np.asarray(full.triangle)
+    )
+
+
+def test_empty_and_degenerate_trees():
+    o, d = random_rays(4, n=16)
+    empty = bvh.build(np.zeros((0, 3, 3)))
+    assert empty.num_triangles == 0
+    assert np.all(np.asarray(bvh.intersect(empty, o, d).triangle) == -1)
+    assert not np.any(np.asarray(bvh.occluded(empty, o, d, 10.0)))
+    same = np.tile(np.float32([[[0, 0, 0], [1, 0, 0], [0, 1, 0]]]), (9, 1, 1))
+    tree = bvh.build(same)
+    hit = bvh.intersect(tree, np.float32([[0.2, 0.2, 1.0]]), np.float32([[0, 0, -1]]))
+    assert int(hit.triangle[0]) in range(9) and float(hit.t[0]) == pytest.approx(1.0)
+
+
+def test_layout_invariants():
+    tri = soup(5, n=300)
+    tree = bvh.build(tri)
+    ids = np.asarray(tree.leaf_ids)
+    assert sorted(ids[ids >= 0].tolist()) == list(range(len(tri)))
+    assert ids.shape[1] == bvh.LEAF_SIZE
+    child = np.asarray(tree.child)
+    boxes = np.asarray(tree.boxes)
+    leaf_tris = np.asarray(tree.leaf_triangles)
+
+    def triangles_under(node):
+        if child[node] < 0:
+            leaf = -1 - child[node]
+            return leaf_tris[leaf][ids[leaf] >= 0]
+        return np.concatenate([triangles_under(child[node]), triangles_under(child[node] + 1)])
+
+    def depth(node):
+        return 1 if child[node] < 0 else 1 + max(depth(child[node]), depth(child[node] + 1))
+
+    for node in np.flatnonzero(child >= 0)[:50]:
+        for k in range(2):
+            inside = triangles_under(child[node] + k).reshape(-1, 3)
+            assert np.all(inside >= boxes[node, k, 0] - 1e-6)
+            assert np.all(inside <= boxes[node, k, 1] + 1e-6)
+    assert tree.stack_size == depth(0)
+    np.testing.assert_allclose(
+        np.asarray(tree.root), [tri.reshape(-1, 3).min(0), tri.reshape(-1, 3).max(0)]
+    )
+
+
+def test_rejects_bad_input():
+    with pytest.raises(ValueError, match="shape"):
+        bvh.build(np.zeros((4, 3)))
+    bad = soup(6, n=4)
+    bad[2, 1, 0] = np.nan
+    with pytest.raises(ValueError, match="triangle 2"):
+        bvh.build(bad)
