@@ -24,7 +24,7 @@ import numpy as np
 
 SEGMENTS = 64
 CAPSULE_RINGS = 16
-_CYCLE = {"Z": (0, 1, 2), "X": (1, 2, 0), "Y": (2, 0, 1)}
+_CYCLE = {"Z": (0, 1, 2), "X": (2, 0, 1), "Y": (1, 2, 0)}
 
 
 def _to_axis(v, axis: str):
