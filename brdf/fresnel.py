@@ -106,19 +106,25 @@ class Conductor(AbstractFresnel):
     @classmethod
     def from_reflectivity(cls, reflectivity, edge_tint) -> Conductor:
         """The conductor with normal-incidence reflectance `reflectivity` and edge tint
-        `edge_tint` (both RGB in [0, 1]), by the exact mapping of Gulbrandsen 2014 ("Artist
-        friendly metallic Fresnel", JCGT 3(4)):
+        `edge_tint` (both RGB in [0, 1]).
 
-        `n = g (1-r)/(1+r) + (1-g) (1+√r)/(1-√r)`,
-        `k = sqrt((r (n+1)² - (n-1)²) / (1-r))`.
+        After Gulbrandsen 2014 ("Artist friendly metallic Fresnel", JCGT 3(4)): every real
+        index `n` between `n_min = (1-r)/(1+r)` and `n_max = (1+√r)/(1-√r)` has exactly one
+        `k = sqrt((r (n+1)² - (n-1)²) / (1-r))` with normal reflectance `r`. Gulbrandsen
+        interpolates `n` linearly by the edge tint; here it is interpolated **geometrically**,
+        `n = n_min^g · n_max^(1-g)`, which keeps real metals well inside the domain (gold's
+        red channel sits at `g ≈ 0.76`, against 0.9989 with the linear rule, where a fit's
+        gradient vanishes). `g = 1` is the brightest edge (`n = n_min`).
 
         Fits use this parametrisation: `(eta, k)` jointly are badly conditioned, `(r, g)` are
         not, and `r` is exactly the reflectance at normal incidence. Traceable.
         """
-        r = jnp.clip(as_float_array(reflectivity), 0.0, 1.0 - 1e-6)
+        r = jnp.clip(as_float_array(reflectivity), 1e-6, 1.0 - 1e-6)
         g = as_float_array(edge_tint)
         sqrt_r = jnp.sqrt(r)
-        n = g * (1.0 - r) / (1.0 + r) + (1.0 - g) * (1.0 + sqrt_r) / (1.0 - sqrt_r)
+        log_n_min = jnp.log((1.0 - r) / (1.0 + r))
+        log_n_max = jnp.log((1.0 + sqrt_r) / (1.0 - sqrt_r))
+        n = jnp.exp(g * log_n_min + (1.0 - g) * log_n_max)
         k = safe_sqrt((r * (n + 1.0) ** 2 - (n - 1.0) ** 2) / (1.0 - r))
         return cls(eta=n, k=jnp.maximum(k, 1e-3))
 
@@ -127,9 +133,9 @@ class Conductor(AbstractFresnel):
         n, k = self.eta, self.k
         r = ((n - 1.0) ** 2 + k * k) / ((n + 1.0) ** 2 + k * k)
         sqrt_r = jnp.sqrt(r)
-        n_min = (1.0 - r) / (1.0 + r)
-        n_max = (1.0 + sqrt_r) / (1.0 - sqrt_r)
-        return r, (n_max - n) / (n_max - n_min)
+        log_n_min = jnp.log((1.0 - r) / (1.0 + r))
+        log_n_max = jnp.log((1.0 + sqrt_r) / (1.0 - sqrt_r))
+        return r, (log_n_max - jnp.log(n)) / (log_n_max - log_n_min)
 
     @classmethod
     def preset(cls, material: str) -> Conductor:

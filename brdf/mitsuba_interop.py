@@ -204,11 +204,11 @@ def _wrapper_class():
 
         def __init__(self, props):
             mi.BSDF.__init__(self, props)
-            if props.has_property("model_id"):
+            if "model_id" in props:
                 self.model = _MODELS[props["model_id"]]
             else:
                 spec = get_model(props["model"])
-                params = json.loads(props["params"]) if props.has_property("params") else {}
+                params = json.loads(props["params"]) if "params" in props else {}
                 self.model = spec(**{**spec.defaults(), **params})
             reflection = mi.BSDFFlags.GlossyReflection | mi.BSDFFlags.FrontSide
             self.m_components = [reflection]

@@ -67,8 +67,8 @@ _ALPHA_V = dataclasses.replace(_ALPHA, name="alpha_v", doc="roughness along y")
 _F0 = Schlick.params[0]
 _REFLECTIVITY = ParamSpec("reflectivity", (3,), UnitInterval(), 0.9,
                           "conductor reflectance at normal incidence")
-_EDGE_TINT = ParamSpec("edge_tint", (3,), UnitInterval(), 0.8,
-                       "conductor edge tint (Gulbrandsen 2014)")
+_EDGE_TINT = ParamSpec("edge_tint", (3,), UnitInterval(), 0.7,
+                       "conductor edge tint (Conductor.from_reflectivity)")
 
 
 def _microfacet_specs(cls, prefix: str) -> list[ModelSpec]:

@@ -43,6 +43,7 @@ if TYPE_CHECKING:
 
 START_LOGIT_SPAN = 3.0  # random starts draw logistic coordinates from [-3, 3]
 NLOPT_MAXEVAL = 2000
+RESCUE_ROUNDS = 3  # at most this many second rounds for parameters stuck on a bound
 
 
 class FitData(NamedTuple):
@@ -261,6 +262,9 @@ def fit_batch(
     if info.library in ("jax", "optimistix"):
         y0s = jnp.broadcast_to(jnp.asarray(y0), (batch,) + y0.shape)
         out, t_compile, t_run = _run_lsq(param, loss, solver, max_steps, y0s, data)
+        for _ in range(RESCUE_ROUNDS):
+            out, t_rescue = _rescue_saturated(param, loss, solver, max_steps, y0, data, out)
+            t_run += t_rescue
         evals = np.zeros(batch, dtype=int)
         statuses = [result_name(int(c)) for c in out[3]]
     else:
@@ -286,6 +290,34 @@ def _run_lsq(param, loss, solver, max_steps, y0s, data):
     t0 = time.perf_counter()
     out = jax.block_until_ready(compiled(y0s, data))
     return out, t_compile, time.perf_counter() - t0
+
+
+def _rescue_saturated(param, loss, solver, max_steps, y0, data, out):
+    """A second round for sets whose best result has a parameter on a bound.
+
+    A logistic or log coordinate that runs off to a bound has a vanishing gradient, so a
+    local solver cannot come back even when the optimum lies inside (a conductor's edge tint
+    is the typical case). The second round keeps the best point's other coordinates and
+    re-draws the saturated ones from the starting points; the same compiled solve runs it, and
+    each set keeps the better of its two results. Returns the merged outputs and the run time.
+    """
+    lo, hi = param.box()
+    tol = 0.01 * (hi - lo)
+    y_best = np.asarray(out[0])
+    saturated = (y_best <= lo + tol) | (y_best >= hi - tol)  # (B, P)
+    rng = np.random.default_rng(int(saturated.sum()))
+    if not saturated.any():
+        return out, 0.0
+    y0 = y0[rng.permutation(len(y0))]
+    y_new = np.where(saturated[:, None, :], y0[None, :, :], y_best[:, None, :])
+    second, _, t_run = _run_lsq(param, loss, solver, max_steps, jnp.asarray(y_new), data)
+    better = np.asarray(second[1]) < np.asarray(out[1])
+
+    def merge(a, b):
+        mask = better.reshape(better.shape + (1,) * (np.ndim(a) - 1))
+        return jnp.where(mask, b, a)
+
+    return jax.tree_util.tree_map(merge, out, second), t_run
 
 
 def _run_nlopt(param, loss, info, max_steps, y0, data, seed):
@@ -344,6 +376,8 @@ def _nlopt_run(vg, data, info, y0, lo, hi, seed):
         status = NLOPT_RESULTS.get(opt.last_optimize_result(), "other")
     except nlopt.RoundoffLimited:
         status = "roundoff_limited"
+    except (RuntimeError, nlopt.runtime_error) as exc:  # seen from MLSL with L-BFGS
+        status = f"failure: {exc}" if str(exc) else "failure"
     return best["y"], best["value"], best["evals"], status
 
 

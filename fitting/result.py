@@ -15,6 +15,8 @@ import numpy as np
 
 from brdf import AbstractBRDF, get_model
 
+from .atomic import atomic_path
+
 
 def _plain(value):
     """JSON-ready Python scalars and lists from NumPy/JAX values (NaN/inf kept as floats)."""
@@ -118,15 +120,8 @@ class FitResult:
 
 def save_results(results: list[FitResult], path) -> None:
     """Write a list of results as a JSON array (to a temporary file, then renamed)."""
-    import os
-    import tempfile
-    from pathlib import Path
-
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent or ".", prefix=path.name, suffix=".tmp")
-    with os.fdopen(fd, "w") as fh:
-        json.dump([r.to_dict() for r in results], fh, indent=1, allow_nan=True)
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:
+        tmp.write_text(json.dumps([r.to_dict() for r in results], indent=1, allow_nan=True))
 
 
 def load_results(path) -> list[FitResult]:
