@@ -5,6 +5,8 @@ library (`fitting.gonio`, `fitting.summary`, `fitting.plot`), which is importabl
 brdf-fit measure --bsdf '{"type": "roughconductor", "alpha": 0.1, "material": "Au"}' \\
     --plan uniform --count 20000 --mode eval --seed 0 -o gold.npz
 brdf-fit inspect gold.npz --plot gold.png
+brdf-fit fit gold.npz --model ggx --model blinn-phong --loss log --solver lm --starts 16 \
+    -o fits.json --report report/ --select --usd fitted.usda
 ```
 """
 
@@ -17,11 +19,23 @@ from typing import Annotated
 
 import typer
 
+from brdf import compilation_cache
+
 from . import gonio, plans, summary
+from .batch import fit_files
+from .report import results_table, write_report
+from .result import save_results
+from .usd_export import write_material_layer
 from .plot import plot_incidence_plane
 from .samples import load
 
 app = typer.Typer(help="BRDF measurement and fitting workbench.", no_args_is_help=True)
+
+
+@app.callback()
+def _main():
+    """BRDF measurement and fitting workbench (JAX's compilation cache is kept on disk)."""
+    compilation_cache.enable()
 
 _ERRORS = (ValueError, FileNotFoundError, RuntimeError)
 
@@ -123,3 +137,55 @@ def inspect(
     except _ERRORS as exc:
         typer.echo(f"error: {exc}", err=True)
         raise typer.Exit(1) from None
+
+
+@app.command()
+def fit(
+    files: Annotated[list[Path], typer.Argument(help="samples files (.npz)")],
+    model: Annotated[list[str], Opt("--model", "-m", help="model to fit (repeatable)")] = None,
+    solver: Annotated[list[str], Opt("--solver", "-s", help="solver (repeatable)")] = None,
+    loss: Annotated[str, Opt(help="optimised loss: l2cos, log, rel, cbrt")] = "log",
+    starts: Annotated[int, Opt(help="starting points per fit")] = 8,
+    seed: Annotated[int, Opt(help="seed of the random starts")] = 0,
+    output: Annotated[Path | None, Opt("-o", "--output", help="results JSON")] = None,
+    report: Annotated[Path | None, Opt(help="directory for a Markdown report with plots")] = None,
+    select: Annotated[bool, Opt(help="choose the simplest good-enough model per file")] = False,
+    tolerance: Annotated[float, Opt(help="selection: relative slack on the best loss")] = 0.1,
+    usd: Annotated[Path | None, Opt(help="write the fitted materials as a USD layer")] = None,
+    progress: Annotated[bool, Opt(help="progress bar")] = True,
+):
+    """Fit every file with every model (and solver); print a table, write JSON, a report
+    and a USD material layer. Exit status 1 when any file failed."""
+    models = model or ["ggx"]
+    solvers = solver or ["lm"]
+    try:
+        fitted = fit_files(files, models, solvers=solvers, loss=loss, starts=starts, seed=seed,
+                           select=select, tolerance=tolerance, progress=progress)
+    except ValueError as exc:  # a bad model, solver or loss name: nothing can run
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(2) from None
+    typer.echo(results_table(fitted))
+    results = [r for f in fitted for r in f.results]
+    if output is not None:
+        save_results(results, output)
+        typer.echo(f"results: {len(results)} fits -> {output}")
+    if report is not None:
+        typer.echo(f"report: {write_report(fitted, report)}")
+    if select:
+        for f in fitted:
+            if f.selection is not None:
+                typer.echo(f"selected for {f.path.name}: {f.selection.best.model}")
+    if usd is not None:
+        chosen = {}
+        for f in fitted:
+            if f.results:
+                best = f.selection.best.result if f.selection else min(
+                    f.results, key=lambda r: r.value)
+                chosen[f.path.stem] = best
+        write_material_layer(chosen, usd)
+        typer.echo(f"usd: {len(chosen)} materials -> {usd}")
+    failed = [f for f in fitted if not f.ok]
+    for f in failed:
+        typer.echo(f"failed: {f.path}: {f.error}", err=True)
+    if failed:
+        raise typer.Exit(1)

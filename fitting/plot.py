@@ -37,9 +37,26 @@ def incidence_plane(samples: Samples, theta_i: float, tolerance: float = 3.0):
 
 def _title(meta: dict) -> str:
     source = meta.get("source") or {}
+    if not isinstance(source, dict):
+        source = {"kind": str(source)}
     name = (source.get("plugin") or {}).get("type") or Path(source.get("path") or "").name
     plan = (meta.get("plan") or {}).get("name")
     return f"{source.get('kind', 'samples')} {name or ''} · mode {meta.get('mode')} · plan {plan}"
+
+
+def model_in_plane(model, theta_i: float, count: int = 181):
+    """`(signed θo in degrees, luminance)` of a `brdf` model along the plane of incidence at
+    `θi` degrees (light at azimuth 0; positive θo on the mirror side)."""
+    import equinox as eqx
+
+    t_o = np.linspace(-89.5, 89.5, count)
+    ti = np.radians(theta_i)
+    wi = np.tile([np.sin(ti), 0.0, np.cos(ti)], (count, 1))
+    to = np.radians(t_o)
+    wo = np.stack([-np.sin(to), np.zeros(count), np.cos(to)], axis=1)
+    value = eqx.filter_jit(lambda m, a, b: m.eval(a, b))(
+        model, wi.astype(np.float32), wo.astype(np.float32))
+    return t_o, np.asarray(value) @ LUMINANCE
 
 
 def plot_incidence_plane(
@@ -47,6 +64,7 @@ def plot_incidence_plane(
     path: str | os.PathLike,
     thetas: tuple[float, ...] | None = None,
     tolerance: float = 3.0,
+    models: dict | None = None,
 ) -> int:
     """Write the plot to `path` (any format matplotlib knows, by extension), atomically.
 
@@ -56,6 +74,7 @@ def plot_incidence_plane(
     - `path`: the image file.
     - `thetas`: the `θi` in degrees; by default four spread over the samples' range.
     - `tolerance`: degrees in `θi` and off the plane within which a sample counts.
+    - `models`: optional `{label: brdf model}` drawn as lines over the samples (fitted lobes).
 
     Returns the number of samples plotted.
     """
@@ -73,14 +92,19 @@ def plot_incidence_plane(
         x, y = incidence_plane(samples, theta, tolerance)
         order = np.argsort(x)
         positive = y[order] > 0
-        ax.plot(
+        (line,) = ax.plot(
             x[order][positive],
             y[order][positive],
-            ".-",
+            "." if models else ".-",
             ms=3,
             lw=0.8,
             label=f"θi = {theta:g}° ({len(x)})",
         )
+        for style, (label, model) in zip(("-", "--", ":", "-."), (models or {}).items()):
+            mx, my = model_in_plane(model, theta)
+            ok = my > 0
+            ax.plot(mx[ok], my[ok], style, color=line.get_color(), lw=1.0,
+                    label=f"{label}" if theta == thetas[0] else None)
         shown += len(x)
     ax.set_yscale("log")
     ax.set_xlim(-90, 90)

@@ -1,0 +1,103 @@
+"""Fitting many sample files with many models and solvers: what `brdf-fit fit` runs.
+
+Files are read first; a file that cannot be read or holds nothing to fit is reported and the
+others go on. Then, for every (model, solver), all good files are fitted in **one** batched
+solve (`fit_batch`), so a model compiles once however many files there are.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+from pathlib import Path
+
+from tqdm.auto import tqdm
+
+from brdf import get_model
+
+from .fit import check_fittable, fit_batch
+from .losses import LOSSES
+from .result import FitResult
+from .samples import Samples, load
+from .select import Selection, selection_from_results
+from .solvers import solver_info
+
+
+@dataclasses.dataclass
+class FileFits:
+    """The fits of one samples file (or the error that stopped it)."""
+
+    path: Path
+    samples: Samples | None = None
+    results: list[FitResult] = dataclasses.field(default_factory=list)
+    selection: Selection | None = None
+    error: str | None = None
+
+    @property
+    def ok(self) -> bool:
+        return self.error is None
+
+
+def load_for_fitting(path: Path) -> FileFits:
+    """Read one file and check it can be fitted; errors are recorded, not raised."""
+    try:
+        samples = load(path)
+        check_fittable(samples, str(path))
+    except (OSError, ValueError) as exc:
+        return FileFits(Path(path), error=str(exc))
+    return FileFits(Path(path), samples)
+
+
+def fit_files(
+    paths: Sequence[Path],
+    models: Sequence[str],
+    *,
+    solvers: Sequence[str] = ("lm",),
+    loss: str = "log",
+    starts: int = 8,
+    seed: int = 0,
+    select: bool = False,
+    tolerance: float = 0.1,
+    progress: bool = True,
+) -> list[FileFits]:
+    """Fit every file with every model and solver.
+
+    **Arguments:**
+
+    - `paths`: samples files (`.npz`).
+    - `models`, `solvers`: registry model names and solver names.
+    - `loss`, `starts`, `seed`: as in `fitting.fit_batch`.
+    - `select`: also choose a model per file (`fitting.select`), among the `lm`-or-first
+      solver's results, with relative `tolerance` on the loss.
+    - `progress`: show a progress bar over the (model, solver) batches.
+
+    **Returns:** one `FileFits` per path, in order; failed files carry `error`.
+    """
+    for name in models:
+        get_model(name)  # unknown names fail here, before any work, with the known names
+    for name in solvers:
+        solver_info(name)
+    if loss not in LOSSES:
+        raise ValueError(f"unknown loss {loss!r}; known: {', '.join(LOSSES)}")
+    files = [load_for_fitting(Path(p)) for p in paths]
+    good = [f for f in files if f.ok]
+    jobs = [(m, s) for m in models for s in solvers]
+    bar = tqdm(jobs, desc="fitting", disable=not progress or not good, unit="batch")
+    for model, solver in bar:
+        bar.set_postfix_str(f"{model} / {solver}")
+        try:
+            results = fit_batch(model, [f.samples for f in good], loss=loss, solver=solver,
+                                starts=starts, seed=seed)
+        except ValueError as exc:
+            for f in good:
+                f.error = f"{model} / {solver}: {exc}"
+            continue
+        for f, r in zip(good, results, strict=True):
+            r.source = str(f.path)
+            f.results.append(r)
+    if select:
+        for f in good:
+            first = [r for r in f.results if r.solver == solvers[0]]
+            if first:
+                f.selection = selection_from_results(first, f.samples, tolerance)
+    return files
