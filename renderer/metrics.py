@@ -58,7 +58,7 @@ def psnr(test, reference, mask=None) -> float:
     peak = float(np.max(r if mask is None else r[mask])) if (mask is None or mask.any()) else 0.0
     if mse == 0.0:
         return float("inf")
-    return 10.0 * np.log10(max(peak, 1e-30) ** 2 / mse)
+    return float(10.0 * np.log10(max(peak, 1e-30) ** 2 / mse))
 
 
 def flip_map(test, reference) -> np.ndarray:
