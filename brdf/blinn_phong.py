@@ -50,7 +50,7 @@ class BlinnPhong(AbstractLobe):
     """The Blinn-Phong lobe `ks · c(n) · (n · h)^n`, `c` exact-normalised or 1."""
 
     ks: Float[Array, "... 3"] = eqx.field(converter=as_float_array)
-    exponent: Float[Array, "..."] = eqx.field(converter=as_float_array)
+    exponent: Float[Array, ...] = eqx.field(converter=as_float_array)
     normalized: bool = eqx.field(static=True, default=True)
 
     params: ClassVar = (KS_SPEC, EXPONENT_SPEC)

@@ -70,7 +70,7 @@ class Dielectric(AbstractFresnel):
     all channels.
     """
 
-    eta: Float[Array, "..."] = eqx.field(converter=as_float_array)
+    eta: Float[Array, ...] = eqx.field(converter=as_float_array)
 
     params: ClassVar = (
         ParamSpec("eta", (), Positive(1e-3, 10.0), 1.5, "relative index of refraction"),

@@ -60,8 +60,8 @@ def _projected_tan2(v, alpha_u, alpha_v):
 class AbstractMicrofacet(AbstractBRDF):
     """Shared Cook-Torrance machinery; subclasses give `D`, `Λ` and visible-normal sampling."""
 
-    alpha_u: Float[Array, "..."]
-    alpha_v: Float[Array, "..."]
+    alpha_u: Float[Array, ...]
+    alpha_v: Float[Array, ...]
     fresnel: AbstractFresnel
     masking: str = eqx.field(static=True)
 

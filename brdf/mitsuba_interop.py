@@ -28,7 +28,7 @@ import numpy as np
 from .base import AbstractBRDF
 from .fresnel import Conductor
 from .lambertian import Lambertian
-from .microfacet import AbstractMicrofacet, Beckmann, GGX
+from .microfacet import GGX, Beckmann
 from .mitsuba_runtime import mitsuba
 from .registry import get_model
 

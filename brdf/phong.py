@@ -51,7 +51,7 @@ class Phong(AbstractLobe):
     """The Phong lobe `ks · c(n) · max(reflect(wo) · wi, 0)^n`, `c = (n+2)/(2π)` or 1."""
 
     ks: Float[Array, "... 3"] = eqx.field(converter=as_float_array)
-    exponent: Float[Array, "..."] = eqx.field(converter=as_float_array)
+    exponent: Float[Array, ...] = eqx.field(converter=as_float_array)
     normalized: bool = eqx.field(static=True, default=True)
 
     params: ClassVar = (KS_SPEC, EXPONENT_SPEC)

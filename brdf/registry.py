@@ -27,7 +27,7 @@ from .base import AbstractBRDF
 from .blinn_phong import BlinnPhong
 from .fresnel import Conductor, Schlick
 from .lambertian import Lambertian
-from .microfacet import ALPHA_CONSTRAINT, Beckmann, GGX
+from .microfacet import ALPHA_CONSTRAINT, GGX, Beckmann
 from .params import ParamSpec, UnitInterval
 from .phong import Phong
 from .sum import Sum

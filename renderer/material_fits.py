@@ -21,11 +21,11 @@ import json
 from collections.abc import Sequence
 from pathlib import Path
 
+from brdf.mitsuba_interop import load_bsdf
 from fitting import load, measure_eval, plans, save
 from fitting.fit import fit_batch
 from fitting.result import FitResult
 from fitting.samples import FORMAT_VERSION, Samples
-from brdf.mitsuba_interop import load_bsdf
 
 from .scene import MaterialRecord
 

@@ -6,11 +6,10 @@ from __future__ import annotations
 import importlib.util
 
 import pytest
+from conftest import ROOT
 
 from brdf.mitsuba_interop import load_bsdf
 from renderer.usd import load_stage
-
-from conftest import ROOT
 
 SCENES_DIR = ROOT / "scenes"
 _spec = importlib.util.spec_from_file_location("generate", SCENES_DIR / "generate.py")
