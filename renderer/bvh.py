@@ -10,12 +10,13 @@ over the tree's levels (about `log2(T / leaf_size)` of them). Binned SAH was cho
 LBVH (Morton codes, Karras 2012) because both vectorise the same way in NumPy, while SAH
 trees trace markedly faster on the uneven triangle distributions of real scenes (large
 floor quads next to finely tessellated objects), and the renderer traces many more rays than
-it builds trees. One million triangles build in a few seconds on two cores (see
+it builds trees. One million triangles build in about 8 s on two shared cores (see
 `benchmarks/bench_raycast.py`); memory is `O(T)` (a few hundred bytes per triangle at peak).
 
-A node becomes a leaf when it holds at most `leaf_size` triangles and the SAH prefers a leaf
-(`C_tri · N <= C_node + C_tri · (A_L N_L + A_R N_R) / A`), or holds a single triangle.
-Nodes whose centroids coincide on every axis are split at the median of their range.
+A node becomes a leaf when it holds at most `leaf_size` triangles: the traversal tests all
+`leaf_size` slots of a leaf at once, so a smaller leaf saves nothing. Larger nodes are split
+where the SAH cost `C_node + C_tri · (A_L N_L + A_R N_R) / A` is least; nodes whose centroids
+coincide on every axis are split at the median of their range.
 
 **Layout (struct of arrays, grouped by access).** Nodes are numbered breadth first, root 0;
 the two children of an internal node are adjacent. Each array is one gather per traversal
@@ -31,12 +32,21 @@ gathered array, not per byte):
 | `leaf_ids` | `(L, leaf_size)` | int32 | the caller's index of each stored triangle, `-1` for padding |
 | `stack_size` | static int | | the tree depth: the traversal stack can never overflow |
 
-**Traversal.** One ray per `vmap` lane, a `lax.while_loop` with a fixed-size stack of
-`stack_size` node indices (a push happens at most once per tree level on the current path,
-so the depth bounds the stack). Internal nodes test both children's boxes (slab test, with
-the far distance enlarged by `1 + 2γ₃` as Ize 2013 prescribes for robust traversal), descend
-into the nearer and push the farther with its entry distance, so that entries farther than
-the current closest hit are skipped when popped. Leaves test their `leaf_size` slots at once.
+**Traversal.** Each ray is a small state machine (node to visit, entry distance, a fixed-size
+stack of `stack_size` node indices and their entry distances, best hit so far): a push happens
+at most once per tree level on the current path, so the depth bounds the stack. One step
+processes one node: an internal node tests both children's boxes (slab test, with the far
+distance enlarged by `1 + 2γ₃` as Ize 2013 prescribes for robust traversal), descends into
+the nearer and pushes the farther, so that entries farther than the current closest hit are
+skipped when popped; a leaf tests its `leaf_size` slots at once.
+
+The steps run on a **pool of lanes** (`lax.while_loop` over a `vmap`ped step, `lanes` rays at
+a time): when a sixteenth of the lanes have finished, their results are written out and
+they take the next rays. A plain `vmap` of a per-ray `while_loop` would make every lane run
+as many steps as the slowest ray of the whole batch; with real scenes a few rays take ten
+times the mean (grazing rays along a surface), so the pool is several times faster. Pass the
+`BVH` to jitted code as an argument, not as a closure constant (XLA would embed the arrays
+in the program).
 
 **Triangle test: watertight** (Woop, Benthin & Wald 2013, "Watertight ray/triangle
 intersection"), in float32, without the double-precision fallback for edge functions that
@@ -55,6 +65,7 @@ shadowed = occluded(bvh, points, to_light, distance * (1 - 1e-4))
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import equinox as eqx
@@ -218,15 +229,18 @@ def build(triangles, *, leaf_size: int = LEAF_SIZE, bins: int = BINS) -> BVH:
     num_nodes, depth = 1, 1
     ids = np.array([0])
     while ids.size:
+        pos, _, offsets = _segment_positions(n_start[ids], n_count[ids])
+        if pos.size:
+            prims = order[pos]
+            n_lo[ids] = np.minimum.reduceat(lo[prims], offsets, axis=0)
+            n_hi[ids] = np.maximum.reduceat(hi[prims], offsets, axis=0)
+        ids = ids[n_count[ids] > leaf_size]  # the others are leaves
+        if not ids.size:
+            break
         start, count = n_start[ids], n_count[ids]
         pos, seg, offsets = _segment_positions(start, count)
         prims = order[pos]
-        if prims.size:
-            p_lo, p_hi, p_c = lo[prims], hi[prims], cent[prims]
-            n_lo[ids] = np.minimum.reduceat(p_lo, offsets, axis=0)
-            n_hi[ids] = np.maximum.reduceat(p_hi, offsets, axis=0)
-        if ids.size == 1 and count[0] == 0:
-            break
+        p_lo, p_hi, p_c = lo[prims], hi[prims], cent[prims]
         k = ids.size
         node_area = np.maximum(_area(n_lo[ids], n_hi[ids]), 1e-30)
         cmin = np.minimum.reduceat(p_c, offsets, axis=0)
@@ -234,38 +248,25 @@ def build(triangles, *, leaf_size: int = LEAF_SIZE, bins: int = BINS) -> BVH:
         cost, axis, split, bin_of = _best_splits(
             p_c, p_lo, p_hi, seg, k, node_area, cmin, cmax, bins
         )
-        leaf_cost = COST_TRIANGLE * count
-        make_leaf = (count <= 1) | ((count <= leaf_size) & (leaf_cost <= cost))
-        splitting = ~make_leaf
-        if not splitting.any():
-            break
-        # Partition each splitting node's range: left side first, stable within each side.
-        go_left = bin_of[np.arange(prims.size), axis[seg]] <= split[seg]
-        median = ~np.isfinite(cost)
+        # Partition each node's range: left side first, stable within each side; nodes whose
+        # centroids all coincide (no finite split) are cut at the median of their range.
         rank_in_seg = np.arange(prims.size) - offsets[seg]
-        go_left = np.where(median[seg], rank_in_seg < count[seg] // 2, go_left)
-        moving = splitting[seg]
-        left_csum = np.cumsum(go_left & moving)
-        left_before = left_csum - (go_left & moving)
-        seg_left_start = left_before[offsets]
-        n_left = np.bincount(seg, weights=go_left & moving, minlength=k).astype(np.int64)
-        local_left = left_before - seg_left_start[seg]
-        local_right = rank_in_seg - local_left
-        new_local = np.where(go_left, local_left, n_left[seg] + local_right)
-        new_pos = start[seg] + np.where(moving, new_local, rank_in_seg)
-        order[new_pos] = prims
+        go_left = bin_of[np.arange(prims.size), axis[seg]] <= split[seg]
+        go_left = np.where(np.isfinite(cost)[seg], go_left, rank_in_seg < count[seg] // 2)
+        left_before = np.cumsum(go_left) - go_left
+        n_left = np.bincount(seg, weights=go_left, minlength=k).astype(np.int64)
+        local_left = left_before - left_before[offsets][seg]
+        new_local = np.where(go_left, local_left, n_left[seg] + rank_in_seg - local_left)
+        order[start[seg] + new_local] = prims
         # Children: two adjacent nodes per split node.
-        parents = ids[splitting]
-        s = parents.size
-        first = num_nodes + 2 * np.arange(s)
-        n_child[parents] = first
-        nl = n_left[splitting]
-        n_start[first] = n_start[parents]
-        n_count[first] = nl
-        n_start[first + 1] = n_start[parents] + nl
-        n_count[first + 1] = n_count[parents] - nl
-        n_count[parents] = 0
-        num_nodes += 2 * s
+        first = num_nodes + 2 * np.arange(k)
+        n_child[ids] = first
+        n_start[first] = start
+        n_count[first] = n_left
+        n_start[first + 1] = start + n_left
+        n_count[first + 1] = count - n_left
+        n_count[ids] = 0
+        num_nodes += 2 * k
         depth += 1
         ids = np.stack([first, first + 1], axis=1).reshape(-1)
     return _flatten(tri, order, n_lo, n_hi, n_child, n_start, n_count, num_nodes, depth, leaf_size)
@@ -376,98 +377,197 @@ def _triangles(ray: _Ray, tris, t_lo, t_hi):
     return ok, t, e1 / safe_det, e2 / safe_det
 
 
-def _leaf_closest(bvh: BVH, ray: _Ray, leaf, t_lo, best):
-    """Closest of the current best and the leaf's hits: `(t, leaf * S + slot, u, v)`."""
-    hit, t, u, v = _triangles(ray, bvh.leaf_triangles[leaf], t_lo, best[0])
-    t = jnp.where(hit, t, jnp.inf)
-    k = jnp.argmin(t)
-    better = hit[k]
-    new = (t[k], leaf * bvh.leaf_size + k.astype(jnp.int32), u[k], v[k])
-    return jax.tree.map(lambda a, b: jnp.where(better, a, b), new, best)
+class _Closest(NamedTuple):
+    """Traversal state of one ray of a closest-hit query."""
+
+    ray: _Ray
+    t_lo: Float[Array, ""]
+    node: Int[Array, ""]  # node to process next; -1 when the ray is done
+    near: Float[Array, ""]  # its entry distance; inf once done (every step is then a no-op)
+    stack: Int[Array, " S"]  # nodes still to visit
+    stack_t: Float[Array, " S"]  # their entry distances
+    sp: Int[Array, ""]  # stack pointer
+    t: Float[Array, ""]  # closest hit so far (starts at t_hi)
+    slot: Int[Array, ""]  # its leaf slot, leaf * leaf_size + k; -1 for none
+    u: Float[Array, ""]
+    v: Float[Array, ""]
 
 
-def _traverse_closest(bvh: BVH, o, d, t_lo, t_hi) -> Hit:
+def _closest_init(bvh: BVH, o, d, t_lo, t_hi) -> _Closest:
     ray = _prepare_ray(o, d)
-    root_hit, root_near = _boxes(ray, bvh.root[0], bvh.root[1], t_lo, t_hi)
-    neg = jnp.array(-1, dtype=jnp.int32)
+    hit, near = _boxes(ray, bvh.root[0], bvh.root[1], t_lo, t_hi)
     zero = jnp.zeros((), dtype=o.dtype)
-    slots = jnp.arange(bvh.stack_size, dtype=jnp.int32)
-    init = (
-        jnp.where(root_hit, 0, neg),  # node to process, -1 when done
-        root_near,  # its entry distance
-        jnp.zeros(bvh.stack_size, dtype=jnp.int32),  # stack of nodes
-        jnp.zeros(bvh.stack_size, dtype=o.dtype),  # their entry distances
-        jnp.zeros((), dtype=jnp.int32),  # stack pointer
-        (jnp.asarray(t_hi, dtype=o.dtype), neg, zero, zero),  # best (t, slot, u, v)
+    return _Closest(
+        ray=ray,
+        t_lo=jnp.asarray(t_lo, dtype=o.dtype),
+        node=jnp.where(hit, 0, -1).astype(jnp.int32),
+        near=jnp.where(hit, near, jnp.inf),
+        stack=jnp.zeros(bvh.stack_size, dtype=jnp.int32),
+        stack_t=jnp.zeros(bvh.stack_size, dtype=o.dtype),
+        sp=jnp.zeros((), dtype=jnp.int32),
+        t=jnp.asarray(t_hi, dtype=o.dtype),
+        slot=jnp.array(-1, dtype=jnp.int32),
+        u=zero,
+        v=zero,
     )
 
-    def body(state):
-        node, near, stack, stack_t, sp, best = state
-        live = near <= best[0]
-        ref = bvh.child[node]
-        is_leaf = ref < 0
-        leaf_best = _leaf_closest(bvh, ray, jnp.maximum(-1 - ref, 0), t_lo, best)
-        best = jax.tree.map(lambda a, b: jnp.where(live & is_leaf, a, b), leaf_best, best)
-        box = bvh.boxes[node]
-        hits, nears = _boxes(ray, box[:, 0], box[:, 1], t_lo, best[0])
-        h0, h1 = hits[0], hits[1]
-        descend = live & ~is_leaf & (h0 | h1)
-        first_is_0 = h0 & (~h1 | (nears[0] <= nears[1]))
-        c0 = jnp.maximum(ref, 0)
-        near_child = jnp.where(first_is_0, c0, c0 + 1)
-        near_t = jnp.where(first_is_0, nears[0], nears[1])
-        push = descend & h0 & h1
-        write = push & (slots == sp)
-        stack = jnp.where(write, jnp.where(first_is_0, c0 + 1, c0), stack)
-        stack_t = jnp.where(write, jnp.where(first_is_0, nears[1], nears[0]), stack_t)
-        sp = jnp.where(push, sp + 1, sp)
-        top = slots == sp - 1  # all False on an empty stack
-        popped = jnp.where(sp == 0, neg, jnp.sum(jnp.where(top, stack, 0)))
-        popped_t = jnp.sum(jnp.where(top, stack_t, 0.0))
-        node = jnp.where(descend, near_child, popped)
-        near = jnp.where(descend, near_t, popped_t)
-        sp = jnp.where(descend, sp, jnp.maximum(sp - 1, 0))
-        return node, near, stack, stack_t, sp, best
 
-    state = jax.lax.while_loop(lambda s: s[0] >= 0, body, init)
-    t, slot, u, v = state[5]
-    found = slot >= 0
-    triangle = jnp.where(found, bvh.leaf_ids.reshape(-1)[jnp.maximum(slot, 0)], neg)
-    return Hit(jnp.where(found, t, jnp.inf), triangle, u, v)
+def _closest_step(bvh: BVH, s: _Closest) -> _Closest:
+    """Process one node: test a leaf's triangles, or an internal node's two children. A done
+    ray (`node = -1`, `near = inf`) is left as it is."""
+    slots = jnp.arange(bvh.stack_size, dtype=jnp.int32)
+    live = s.near <= s.t
+    ref = bvh.child[jnp.maximum(s.node, 0)]
+    is_leaf = ref < 0
+    leaf = jnp.maximum(-1 - ref, 0)
+    hit, t, u, v = _triangles(s.ray, bvh.leaf_triangles[leaf], s.t_lo, s.t)
+    k = jnp.argmin(jnp.where(hit, t, jnp.inf))
+    better = live & is_leaf & hit[k]
+    best_t = jnp.where(better, t[k], s.t)
+    slot = jnp.where(better, leaf * bvh.leaf_size + k.astype(jnp.int32), s.slot)
+    box = bvh.boxes[jnp.maximum(s.node, 0)]
+    hits, nears = _boxes(s.ray, box[:, 0], box[:, 1], s.t_lo, best_t)
+    h0, h1 = hits[0], hits[1]
+    descend = live & ~is_leaf & (h0 | h1)
+    first_is_0 = h0 & (~h1 | (nears[0] <= nears[1]))
+    c0 = jnp.maximum(ref, 0)
+    push = descend & h0 & h1
+    write = push & (slots == s.sp)
+    stack = jnp.where(write, jnp.where(first_is_0, c0 + 1, c0), s.stack)
+    stack_t = jnp.where(write, jnp.where(first_is_0, nears[1], nears[0]), s.stack_t)
+    sp = jnp.where(push, s.sp + 1, s.sp)
+    top = slots == sp - 1  # all False on an empty stack
+    popped = jnp.where(sp == 0, -1, jnp.sum(jnp.where(top, stack, 0)))
+    popped_t = jnp.where(sp == 0, jnp.inf, jnp.sum(jnp.where(top, stack_t, 0.0)))
+    return s._replace(
+        node=jnp.where(descend, jnp.where(first_is_0, c0, c0 + 1), popped).astype(jnp.int32),
+        near=jnp.where(descend, jnp.where(first_is_0, nears[0], nears[1]), popped_t),
+        stack=stack,
+        stack_t=stack_t,
+        sp=jnp.where(descend, sp, jnp.maximum(sp - 1, 0)),
+        t=best_t,
+        slot=slot,
+        u=jnp.where(better, u[k], s.u),
+        v=jnp.where(better, v[k], s.v),
+    )
 
 
-def _traverse_any(bvh: BVH, o, d, t_lo, t_hi):
+def _closest_result(bvh: BVH, s: _Closest) -> Hit:
+    found = s.slot >= 0
+    triangle = jnp.where(found, bvh.leaf_ids.reshape(-1)[jnp.maximum(s.slot, 0)], -1)
+    return Hit(jnp.where(found, s.t, jnp.inf), triangle.astype(jnp.int32), s.u, s.v)
+
+
+class _Any(NamedTuple):
+    """Traversal state of one ray of an any-hit query."""
+
+    ray: _Ray
+    t_lo: Float[Array, ""]
+    t_hi: Float[Array, ""]
+    node: Int[Array, ""]
+    stack: Int[Array, " S"]
+    sp: Int[Array, ""]
+    found: Bool[Array, ""]
+
+
+def _any_init(bvh: BVH, o, d, t_lo, t_hi) -> _Any:
     ray = _prepare_ray(o, d)
-    root_hit, _ = _boxes(ray, bvh.root[0], bvh.root[1], t_lo, t_hi)
-    neg = jnp.array(-1, dtype=jnp.int32)
-    slots = jnp.arange(bvh.stack_size, dtype=jnp.int32)
-    init = (
-        jnp.where(root_hit, 0, neg),
-        jnp.zeros(bvh.stack_size, dtype=jnp.int32),
-        jnp.zeros((), dtype=jnp.int32),
-        jnp.zeros((), dtype=bool),
+    hit, _ = _boxes(ray, bvh.root[0], bvh.root[1], t_lo, t_hi)
+    return _Any(
+        ray=ray,
+        t_lo=jnp.asarray(t_lo, dtype=o.dtype),
+        t_hi=jnp.asarray(t_hi, dtype=o.dtype),
+        node=jnp.where(hit, 0, -1).astype(jnp.int32),
+        stack=jnp.zeros(bvh.stack_size, dtype=jnp.int32),
+        sp=jnp.zeros((), dtype=jnp.int32),
+        found=jnp.zeros((), dtype=bool),
     )
 
-    def body(state):
-        node, stack, sp, found = state
-        ref = bvh.child[node]
-        is_leaf = ref < 0
-        tris = bvh.leaf_triangles[jnp.maximum(-1 - ref, 0)]
-        found = found | (is_leaf & jnp.any(_triangles(ray, tris, t_lo, t_hi)[0]))
-        box = bvh.boxes[node]
-        hits, _ = _boxes(ray, box[:, 0], box[:, 1], t_lo, t_hi)
-        h0, h1 = hits[0], hits[1]
-        descend = ~is_leaf & (h0 | h1)
-        c0 = jnp.maximum(ref, 0)
-        push = descend & h0 & h1
-        stack = jnp.where(push & (slots == sp), c0 + 1, stack)
-        sp = jnp.where(push, sp + 1, sp)
-        popped = jnp.where(sp == 0, neg, jnp.sum(jnp.where(slots == sp - 1, stack, 0)))
-        node = jnp.where(found, neg, jnp.where(descend, jnp.where(h0, c0, c0 + 1), popped))
-        sp = jnp.where(descend, sp, jnp.maximum(sp - 1, 0))
-        return node, stack, sp, found
 
-    return jax.lax.while_loop(lambda s: s[0] >= 0, body, init)[3]
+def _any_step(bvh: BVH, s: _Any) -> _Any:
+    """Process one node; stop at the first hit. A done ray (`node = -1`) is left as it is."""
+    slots = jnp.arange(bvh.stack_size, dtype=jnp.int32)
+    live = s.node >= 0
+    ref = bvh.child[jnp.maximum(s.node, 0)]
+    is_leaf = live & (ref < 0)
+    tris = bvh.leaf_triangles[jnp.maximum(-1 - ref, 0)]
+    found = s.found | (is_leaf & jnp.any(_triangles(s.ray, tris, s.t_lo, s.t_hi)[0]))
+    box = bvh.boxes[jnp.maximum(s.node, 0)]
+    hits, _ = _boxes(s.ray, box[:, 0], box[:, 1], s.t_lo, s.t_hi)
+    h0, h1 = hits[0], hits[1]
+    descend = live & (ref >= 0) & (h0 | h1)
+    c0 = jnp.maximum(ref, 0)
+    push = descend & h0 & h1
+    stack = jnp.where(push & (slots == s.sp), c0 + 1, s.stack)
+    sp = jnp.where(push, s.sp + 1, s.sp)
+    popped = jnp.where(sp == 0, -1, jnp.sum(jnp.where(slots == sp - 1, stack, 0)))
+    node = jnp.where(found, -1, jnp.where(descend, jnp.where(h0, c0, c0 + 1), popped))
+    return s._replace(
+        node=node.astype(jnp.int32),
+        stack=stack,
+        sp=jnp.where(descend, sp, jnp.maximum(sp - 1, 0)),
+        found=found,
+    )
+
+
+def _any_result(bvh: BVH, s: _Any):
+    return s.found
+
+
+def _select(mask, a, b):
+    """`where(mask, a, b)` over matching pytrees of per-lane arrays (mask `(L,)`)."""
+    return jax.tree.map(
+        lambda x, y: jnp.where(mask.reshape(mask.shape + (1,) * (x.ndim - 1)), x, y), a, b
+    )
+
+
+def _pool(bvh: BVH, init, step, result, rays, lanes: int):
+    """Run per-ray state machines on a pool of `lanes` lanes until every ray is done.
+
+    All lanes step in lockstep (`vmap`; `step` must leave a done ray unchanged); a lane
+    whose ray is done (`node < 0`) idles until
+    enough lanes are done (a sixteenth of the pool, or any once no rays are left), then the
+    done lanes' results are written out and they take the next rays. Compared with one
+    `vmap`ped `while_loop` over all rays, whose every lane runs as many steps as the slowest
+    ray, the pool's cost is the total number of steps over the lanes plus one tail.
+    """
+    count = rays[0].shape[0]
+    v_init = jax.vmap(lambda *r: init(bvh, *r))
+    v_step = jax.vmap(lambda s: step(bvh, s))
+    v_result = jax.vmap(lambda s: result(bvh, s))
+    template = jax.eval_shape(lambda *r: v_result(v_init(*r)), *(r[:1] for r in rays))
+    out = jax.tree.map(lambda x: jnp.zeros((count,) + x.shape[1:], x.dtype), template)
+    if count == 0:
+        return out
+    lanes = max(1, min(lanes, count))
+    state = v_init(*(r[:lanes] for r in rays))
+    ids = jnp.arange(lanes, dtype=jnp.int32)
+    threshold = max(lanes // 16, 1)
+
+    def harvest(carry):
+        state, ids, nxt, out, finished = carry
+        target = jnp.where(finished, ids, count)  # out of range: dropped
+        out = jax.tree.map(lambda o, r: o.at[target].set(r, mode="drop"), out, v_result(state))
+        new = nxt + jnp.cumsum(finished.astype(jnp.int32)) - 1
+        refill = finished & (new < count)
+        fresh = v_init(*(r[jnp.minimum(new, count - 1)] for r in rays))
+        state = _select(refill, fresh, state)
+        ids = jnp.where(refill, new, jnp.where(finished, -1, ids))
+        return state, ids, nxt + jnp.sum(finished, dtype=jnp.int32), out, finished
+
+    def body(carry):
+        state, ids, nxt, out = carry
+        state = v_step(state)
+        finished = (state.node < 0) & (ids >= 0)
+        n_done = jnp.sum(finished)
+        due = (n_done >= threshold) | ((nxt >= count) & (n_done > 0))
+        state, ids, nxt, out, _ = jax.lax.cond(
+            due, harvest, lambda c: c, (state, ids, nxt, out, finished)
+        )
+        return state, ids, nxt, out
+
+    carry = (state, ids, jnp.array(lanes, dtype=jnp.int32), out)
+    return jax.lax.while_loop(lambda c: jnp.any(c[1] >= 0), body, carry)[3]
 
 
 def _broadcast_rays(origins, directions, *limits):
@@ -491,8 +591,14 @@ def _as_dtype(bvh: BVH, dtype) -> BVH:
     )
 
 
-@jax.jit
-def intersect(bvh: BVH, origins, directions, tmin=0.0, tmax=jnp.inf) -> Hit:
+def default_lanes() -> int:
+    """Lanes of the traversal pool: 4096 on a CPU (the pool's state then stays in cache),
+    131072 on an accelerator."""
+    return 4096 if jax.default_backend() == "cpu" else 131072
+
+
+@functools.partial(jax.jit, static_argnames="lanes")
+def intersect(bvh: BVH, origins, directions, tmin=0.0, tmax=jnp.inf, *, lanes=None) -> Hit:
     """Closest hit of each ray with parameter `t` in the open interval `(tmin, tmax)`.
 
     **Arguments:**
@@ -501,17 +607,25 @@ def intersect(bvh: BVH, origins, directions, tmin=0.0, tmax=jnp.inf) -> Hit:
     - `origins`, `directions`: `(..., 3)`, world frame; directions need not be unit (`t` is
       then measured in units of their length) and may have zero components.
     - `tmin`, `tmax`: scalars or arrays broadcastable to the ray batch shape.
+    - `lanes`: size of the traversal pool (static; default `default_lanes()`).
 
     **Returns:** a `Hit` of arrays with the batch shape `(...)`.
     """
     shape, o, d, (lo, hi) = _broadcast_rays(origins, directions, tmin, tmax)
     tree = _as_dtype(bvh, o.dtype)
-    hit = jax.vmap(_traverse_closest, in_axes=(None, 0, 0, 0, 0))(tree, o, d, lo, hi)
+    hit = _pool(
+        tree,
+        _closest_init,
+        _closest_step,
+        _closest_result,
+        (o, d, lo, hi),
+        lanes or default_lanes(),
+    )
     return Hit(*(x.reshape(shape) for x in hit))
 
 
-@jax.jit
-def occluded(bvh: BVH, origins, directions, tmax, tmin=0.0) -> Bool[Array, ...]:
+@functools.partial(jax.jit, static_argnames="lanes")
+def occluded(bvh: BVH, origins, directions, tmax, tmin=0.0, *, lanes=None) -> Array:
     """Whether each ray hits any triangle with `t` in `(tmin, tmax)` (shadow rays).
 
     **Arguments:** as for `intersect`; `tmax` is required (for a shadow ray towards a point
@@ -521,5 +635,5 @@ def occluded(bvh: BVH, origins, directions, tmax, tmin=0.0) -> Bool[Array, ...]:
     """
     shape, o, d, (lo, hi) = _broadcast_rays(origins, directions, tmin, tmax)
     tree = _as_dtype(bvh, o.dtype)
-    found = jax.vmap(_traverse_any, in_axes=(None, 0, 0, 0, 0))(tree, o, d, lo, hi)
+    found = _pool(tree, _any_init, _any_step, _any_result, (o, d, lo, hi), lanes or default_lanes())
     return found.reshape(shape)

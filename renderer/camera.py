@@ -42,15 +42,19 @@ import numpy as np
 from .scene import Camera
 
 
-def film_window(camera: Camera, width: int, height: int) -> tuple[float, float, float, float]:
-    """`(half_x, half_y, offset_x, offset_y)` of the conformed film on the plane `z = -1`."""
-    f = float(camera.focal_length)
-    h, v = (float(x) for x in np.asarray(camera.aperture))
+def film_window(camera: Camera, width: int, height: int):
+    """`(half_x, half_y, offset_x, offset_y)` of the conformed film on the plane `z = -1`
+    (JAX scalars; works on a traced camera inside `jit`)."""
+    f = camera.focal_length
     aspect = width / height
-    h_eff = max(h, v * aspect)
+    h_eff = jnp.maximum(camera.aperture[0], camera.aperture[1] * aspect)
     v_eff = h_eff / aspect
-    oh, ov = (float(x) for x in np.asarray(camera.aperture_offset))
-    return h_eff / (2 * f), v_eff / (2 * f), oh / f, ov / f
+    return (
+        h_eff / (2 * f),
+        v_eff / (2 * f),
+        camera.aperture_offset[0] / f,
+        (camera.aperture_offset[1] / f),
+    )
 
 
 def generate_rays(
@@ -65,6 +69,9 @@ def generate_rays(
     - `key`: a `jax.random` key for the per-pixel jitter (required when `jitter`).
     - `spp`: samples per pixel.
     - `jitter`: uniform sub-pixel positions (box filter); False gives pixel centres.
+
+    Works inside `jit` with a traced `camera` and `key` (`width`, `height`, `spp`, `jitter`
+    static).
 
     **Returns:** `(origins, directions, tmin, tmax)` with shapes `(height, width, spp, 3)`
     for the first two (unit directions, world frame) and `(height, width, spp)` for the
@@ -98,7 +105,7 @@ def mitsuba_perspective(camera: Camera, width: int, height: int) -> dict:
     (see the module docstring), as plain numbers: `fov` (degrees), `fov_axis`,
     `principal_point_offset_x`, `principal_point_offset_y`, `near_clip`, `far_clip` and
     `to_world` (a `(4, 4)` NumPy matrix)."""
-    half_x, half_y, off_x, off_y = film_window(camera, width, height)
+    half_x, half_y, off_x, off_y = (float(x) for x in film_window(camera, width, height))
     flip = np.diag([-1.0, 1.0, -1.0, 1.0])
     near, far = (float(c) for c in np.asarray(camera.clip))
     return {

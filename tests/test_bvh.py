@@ -62,8 +62,8 @@ def random_rays(seed, n=400):
     return o.astype(np.float32), d.astype(np.float32)
 
 
-def check_closest(tree, tri, o, d, tmin=0.0, tmax=np.inf):
-    hit = bvh.intersect(tree, o, d, tmin, tmax)
+def check_closest(tree, tri, o, d, tmin=0.0, tmax=np.inf, lanes=None):
+    hit = bvh.intersect(tree, o, d, tmin, tmax, lanes=lanes)
     t, index, u, v, margin, gap = brute_force(tri, o, d, tmin, tmax)
     decided = (margin > 1e-4) | ~np.isfinite(t)
     decided &= gap > 1e-4 * np.maximum(np.abs(np.where(np.isfinite(t), t, 0)), 1.0)
@@ -78,15 +78,16 @@ def check_closest(tree, tri, o, d, tmin=0.0, tmax=np.inf):
     return hit, t, decided
 
 
-@pytest.mark.parametrize("seed", [0, 1, 2])
-def test_closest_and_any_hit_match_brute_force(seed):
+@pytest.mark.parametrize("seed, lanes", [(0, None), (1, 7), (2, 64)])
+def test_closest_and_any_hit_match_brute_force(seed, lanes):
+    """`lanes` below the ray count makes the traversal pool hand out rays in turns."""
     tri = soup(seed)
     tree = bvh.build(tri)
     o, d = random_rays(seed)
-    _, t, decided = check_closest(tree, tri, o, d)
+    _, t, decided = check_closest(tree, tri, o, d, lanes=lanes)
     assert (~np.isfinite(t[decided])).sum() > 20  # misses were exercised
     tmax = np.where(np.isfinite(t), t, 1.0) * np.random.default_rng(seed).uniform(0.5, 1.5, len(t))
-    blocked = np.asarray(bvh.occluded(tree, o, d, tmax))
+    blocked = np.asarray(bvh.occluded(tree, o, d, tmax, lanes=lanes))
     t_any = brute_force(tri, o, d, 0.0, tmax)[0]
     clear_margin = np.abs(tmax - np.where(np.isfinite(t), t, np.inf)) > 1e-4
     np.testing.assert_array_equal(
@@ -155,6 +156,7 @@ def test_empty_and_degenerate_trees():
     assert empty.num_triangles == 0
     assert np.all(np.asarray(bvh.intersect(empty, o, d).triangle) == -1)
     assert not np.any(np.asarray(bvh.occluded(empty, o, d, 10.0)))
+    assert bvh.intersect(empty, np.zeros((0, 3)), np.ones((0, 3))).t.shape == (0,)
     same = np.tile(np.float32([[[0, 0, 0], [1, 0, 0], [0, 1, 0]]]), (9, 1, 1))
     tree = bvh.build(same)
     hit = bvh.intersect(tree, np.float32([[0.2, 0.2, 1.0]]), np.float32([[0, 0, -1]]))

@@ -1,0 +1,145 @@
+"""Ray-casting throughput of the BVH; prints one JSON object.
+
+Section `primary_rays`: for the Cornell box of `../shared/data/usd/cornell-box.usda` (when the
+shared data is present) and for a generated 1,000,000-triangle terrain mesh written to a
+temporary `.usdc`, the time to load the stage (`renderer.usd.load_stage`), build the BVH
+(`renderer.bvh.build`), compile and then trace one jittered primary ray per pixel at
+512 x 512 (`renderer.camera.generate_rays` + `renderer.bvh.intersect`, best of 3 after the
+compiling run), in rays per second, with the process's peak resident memory after each
+scene.
+
+`benchmark_sections` collects the sections; further figures of the renderer (the `direct`
+mode against Mitsuba's `direct` integrator) belong there as sections of their own.
+
+Run: `.venv/bin/python benchmarks/bench_raycast.py [--size 512] [--million 1000000]`
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import platform
+import resource
+import tempfile
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from renderer import bvh
+from renderer.camera import generate_rays
+from renderer.usd import load_stage
+
+CORNELL = (
+    Path(__file__).resolve().parents[1].parent / "shared" / "data" / "usd" / "cornell-box.usda"
+)
+
+
+def peak_rss_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def write_terrain(path: Path, triangles: int) -> int:
+    """A bumpy square terrain of about `triangles` triangles (quads split in two) with a
+    camera looking down on it at 45°; returns the exact triangle count."""
+    from pxr import Gf, Usd, UsdGeom, Vt
+
+    n = max(int(math.sqrt(triangles / 2.0)), 1)
+    stage = Usd.Stage.CreateNew(str(path))
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
+    UsdGeom.SetStageMetersPerUnit(stage, 1.0)
+    x, z = np.meshgrid(np.linspace(-10, 10, n + 1), np.linspace(-10, 10, n + 1))
+    y = 0.5 * np.sin(1.7 * x) * np.cos(1.3 * z) + 0.2 * np.sin(5.1 * x + 2.3 * z)
+    points = np.stack([x, y, z], -1).reshape(-1, 3).astype(np.float32)
+    corner = (np.arange(n)[:, None] * (n + 1) + np.arange(n)[None]).reshape(-1)
+    quads = np.stack([corner, corner + n + 1, corner + n + 2, corner + 1], 1)
+    mesh = UsdGeom.Mesh.Define(stage, "/terrain")
+    mesh.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(points))
+    mesh.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(np.full(n * n, 4, np.int32)))
+    mesh.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(quads.reshape(-1).astype(np.int32)))
+    mesh.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
+    camera = UsdGeom.Camera.Define(stage, "/camera")
+    camera.CreateFocalLengthAttr(24.0)
+    camera.CreateHorizontalApertureAttr(36.0)
+    camera.CreateVerticalApertureAttr(36.0)
+    xform = camera.AddTransformOp()
+    xform.Set(
+        Gf.Matrix4d().SetRotate(Gf.Rotation(Gf.Vec3d(1, 0, 0), -45.0))
+        * Gf.Matrix4d().SetTranslate(Gf.Vec3d(0.0, 9.0, 9.0))
+    )
+    stage.GetRootLayer().Save()
+    return 2 * n * n
+
+
+def primary_rays(path: Path, size: int, repeats: int = 3) -> dict:
+    """Load, build and trace one scene (see the module docstring)."""
+    start = time.perf_counter()
+    scene, warnings = load_stage(path)
+    load_s = time.perf_counter() - start
+    start = time.perf_counter()
+    tree = bvh.build(scene.geometry.vertices)
+    jax.block_until_ready(tree.boxes)
+    build_s = time.perf_counter() - start
+
+    @jax.jit
+    def trace(tree, camera, key):
+        origins, directions, tmin, tmax = generate_rays(camera, size, size, key)
+        return bvh.intersect(tree, origins, directions, tmin, tmax)
+
+    start = time.perf_counter()
+    hit = jax.block_until_ready(trace(tree, scene.camera, jax.random.PRNGKey(0)))
+    first_s = time.perf_counter() - start
+    times = []
+    for k in range(repeats):
+        start = time.perf_counter()
+        hit = jax.block_until_ready(trace(tree, scene.camera, jax.random.PRNGKey(k + 1)))
+        times.append(time.perf_counter() - start)
+    best = min(times)
+    rays = size * size
+    return {
+        "triangles": scene.geometry.num_triangles,
+        "bvh_nodes": tree.num_nodes,
+        "bvh_depth": tree.stack_size,
+        "load_s": round(load_s, 3),
+        "build_s": round(build_s, 3),
+        "compile_and_first_trace_s": round(first_s, 3),
+        "trace_s": round(best, 4),
+        "rays": rays,
+        "rays_per_s": round(rays / best),
+        "hit_fraction": round(float(np.mean(np.asarray(hit.triangle) >= 0)), 4),
+        "peak_rss_mb": round(peak_rss_mb()),
+        "warnings": list(warnings),
+    }
+
+
+def benchmark_sections(args) -> dict:
+    """Every section of this benchmark, by name (add new sections here)."""
+    scenes = {}
+    if CORNELL.exists():
+        scenes["cornell_box"] = primary_rays(CORNELL, args.size)
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "terrain.usdc"
+        write_terrain(path, args.million)
+        scenes["million_triangles"] = primary_rays(path, args.size)
+    return {"primary_rays": {"size": [args.size, args.size], "spp": 1, **scenes}}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--size", type=int, default=512, help="image width and height")
+    parser.add_argument("--million", type=int, default=1_000_000, help="terrain triangles")
+    args = parser.parse_args()
+    report = {
+        "benchmark": "raycast",
+        "device": jax.devices()[0].device_kind,
+        "platform": platform.platform(),
+        "cpu_count": jax.local_device_count() if jax.default_backend() != "cpu" else None,
+        **benchmark_sections(args),
+    }
+    print(json.dumps(report, indent=2))
+
+
+if __name__ == "__main__":
+    main()
