@@ -38,8 +38,8 @@ def _mask_below_horizon(wi, wo):
 
 
 class AbstractBRDF(eqx.Module):
-    """A reflectance model: `eval`, `pdf`, `sample` and `albedo`, all jit-, vmap- and
-    grad-able.
+    """A reflectance model: `eval`, `pdf`, `sample` and `directional_albedo`, all jit-, vmap-
+    and grad-able.
 
     The property `physical` says whether the model is reciprocal and energy conserving for
     every valid parameter set (the classic Phong and Blinn-Phong lobes are not).
@@ -87,12 +87,14 @@ class AbstractBRDF(eqx.Module):
         **Arguments:**
 
         - `wo`: viewer direction `(..., 3)`.
-        - `u`: uniform numbers `(..., 2)` in `[0, 1)`.
+        - `u`: uniform numbers `(..., 2)` in `[0, 1)`; the leading axes of `wo` and `u` broadcast.
 
         **Returns:** `(wi, pdf, weight)` with `weight = f(wi, wo) · cos θi / pdf`, RGB. A
         sample that falls below the horizon (or a `wo` below it) has `pdf = 0`, `weight = 0`.
         """
-        wo_n = frame.normalize(wo)
+        batch = jnp.broadcast_shapes(wo.shape[:-1], u.shape[:-1])
+        wo_n = frame.normalize(jnp.broadcast_to(wo, batch + (3,)))
+        u = jnp.broadcast_to(u, batch + (2,))
         wo_ok = frame.cos_theta(wo_n) > 0
         wo_s = jnp.where(wo_ok[..., None], wo_n, jnp.asarray(_UP, dtype=wo_n.dtype))
         wi = self._sample_wi(wo_s, u)
@@ -103,8 +105,10 @@ class AbstractBRDF(eqx.Module):
         weight = f * (frame.cos_theta(wi) / safe_pdf)[..., None]
         return wi, jnp.where(ok, pdf, 0.0), jnp.where(ok[..., None], weight, 0.0)
 
-    def albedo(self, wo, resolution: int = 64):
+    def directional_albedo(self, wo, resolution: int = 64):
         """Directional albedo `∫ f(wi, wo) cos θi dωi`, RGB `(..., 3)`.
+
+        (Not named `albedo`: that is `Lambertian`'s parameter, which would shadow it.)
 
         Estimated by importance sampling with a deterministic `resolution x resolution`
         stratified grid of sample points (`resolution**2` samples per direction).

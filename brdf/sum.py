@@ -4,6 +4,11 @@
 estimates (`sampling_weight`), reusing the first uniform number, and the pdf is the mixture
 `Σ_k p_k pdf_k` (one-sample MIS with the balance heuristic, Veach 1997, section 9.2.4), so the
 weight `f cos θi / pdf` is that of the whole sum.
+
+**Energy**: the albedo of a sum is the sum of the lobes' albedos; nothing couples them (no
+`1 - F` on the diffuse base). A sum of physical lobes is reciprocal, but conserves energy only
+when the lobes' albedos add up to at most 1 (e.g. diffuse albedo + specular `ks` <= 1), which
+the parameters' constraints do not enforce.
 """
 
 from __future__ import annotations
@@ -25,6 +30,7 @@ class Sum(AbstractBRDF):
 
     @property
     def physical(self) -> bool:
+        """Whether every lobe is physical (see the module docstring on energy)."""
         return all(lobe.physical for lobe in self.lobes)
 
     def _selection(self, wo):
