@@ -226,25 +226,31 @@ class _Loader:
             two_sided=np.asarray(geometry.double_sided)[tri],
         )
 
+    def _framing(self, geometry, reason, path):
+        self.log.add(f"{reason}; a default camera frames the scene", path)
+        v = np.asarray(geometry.vertices).reshape(-1, 3)
+        bounds = np.stack([v.min(0), v.max(0)]) if v.size else np.zeros((2, 3))
+        return framing_camera(bounds), None
+
     def _camera(self, path, geometry):
         if path is not None:
-            prim = self.stage.GetPrimAtPath(path)
+            try:
+                prim = self.stage.GetPrimAtPath(path)
+            except Tf.ErrorException:
+                prim = None
             if not prim or not prim.IsA(UsdGeom.Camera):
                 found = ", ".join(str(c.GetPath()) for c in self.cameras) or "none"
                 raise StageError(f"{path} is not a camera on the stage (cameras: {found})")
         elif self.cameras:
             prim = self.cameras[0]
         else:
-            self.log.add(
-                "no camera on the stage; a default camera frames the scene",
-                self.stage.GetRootLayer().identifier,
-            )
-            v = np.asarray(geometry.vertices).reshape(-1, 3)
-            bounds = np.stack([v.min(0), v.max(0)]) if v.size else np.zeros((2, 3))
-            return framing_camera(bounds), None
-        return read_camera(prim, self.time, self.conversion, self.mpu, self.log), str(
-            prim.GetPath()
-        )
+            return self._framing(geometry, "no camera on the stage",
+                                 self.stage.GetRootLayer().identifier)
+        try:
+            camera = read_camera(prim, self.time, self.conversion, self.mpu, self.log)
+        except Exception as exc:  # noqa: BLE001 - a broken camera must not stop the load
+            return self._framing(geometry, f"camera could not be read ({exc})", prim.GetPath())
+        return camera, str(prim.GetPath())
 
     def scene(self, name, time, camera_path) -> Scene:
         geometry, prim_names = self._geometry()
