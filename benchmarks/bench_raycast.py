@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import platform
 import resource
 import tempfile
@@ -135,7 +136,7 @@ def main() -> None:
         "benchmark": "raycast",
         "device": jax.devices()[0].device_kind,
         "platform": platform.platform(),
-        "cpu_count": jax.local_device_count() if jax.default_backend() != "cpu" else None,
+        "cpu_count": os.cpu_count(),
         **benchmark_sections(args),
     }
     print(json.dumps(report, indent=2))

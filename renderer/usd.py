@@ -11,7 +11,7 @@ variants and sublayers resolve as usual, and the walk
 instances through instance proxies, so every instance becomes its own triangles. Inactive,
 undefined and abstract prims are skipped by the predicate; a prim whose computed
 `visibility` is `invisible` or whose computed `purpose` is not `default` or `render` is
-pruned with its subtree.
+pruned with its subtree, and so is a `PointInstancer` (unsupported, warned).
 
 **Time**: attributes are read at `time` (a USD time code); `None` means the stage's
 `startTimeCode` when it authors one, else each attribute's earliest sample
@@ -138,10 +138,8 @@ class _Loader:
             if prim.IsPseudoRoot():
                 continue
             try:
-                if self._pruned(prim):
+                if self._pruned(prim) or self._visit(prim):
                     it.PruneChildren()
-                    continue
-                self._visit(prim)
             except Exception as exc:  # noqa: BLE001 - one bad prim must not stop the load
                 self.log.add(
                     f"prim could not be read ({type(exc).__name__}: {exc}); skipped", prim.GetPath()
@@ -155,8 +153,15 @@ class _Loader:
             return True
         return imageable.ComputePurpose() not in _RENDER_PURPOSES
 
-    def _visit(self, prim):
+    def _visit(self, prim) -> bool:
+        """Read one prim; True when its subtree must be skipped (a `PointInstancer`, whose
+        prototypes are not geometry of their own)."""
         kind = prim.GetTypeName()
+        if kind == "PointInstancer":
+            self.log.add(
+                "PointInstancer is not supported (prototypes not rendered)", prim.GetPath()
+            )
+            return True
         if kind in usd_lights.TYPES:
             self.lights.add(prim)
         elif kind in usd_lights.UNSUPPORTED:
@@ -173,6 +178,7 @@ class _Loader:
             or Usd.SchemaRegistry().FindConcretePrimDefinition(kind) is None
         ):
             self.log.add(f"prim type {kind} is not supported", prim.GetPath())
+        return False
 
     def _gprim(self, prim):
         for api in (UsdLux.MeshLightAPI, UsdLux.VolumeLightAPI):
@@ -244,8 +250,9 @@ class _Loader:
         elif self.cameras:
             prim = self.cameras[0]
         else:
-            return self._framing(geometry, "no camera on the stage",
-                                 self.stage.GetRootLayer().identifier)
+            return self._framing(
+                geometry, "no camera on the stage", self.stage.GetRootLayer().identifier
+            )
         try:
             camera = read_camera(prim, self.time, self.conversion, self.mpu, self.log)
         except Exception as exc:  # noqa: BLE001 - a broken camera must not stop the load

@@ -63,10 +63,14 @@ def read_gprim(
         return None
     points, corners, face, normals = local
     vertices = transform_points(matrix, points)[corners]
-    if normals is None:
-        normals = _smooth_normals(vertices, corners)
-    else:
+    if normals is not None:
         normals = transform_normals(matrix, normals).reshape(-1, 3, 3)
+        bad = ~np.isfinite(normals).all(axis=-1) | (np.abs(normals).sum(axis=-1) == 0)
+        if bad.any():
+            log.add("zero or non-finite normals replaced by computed ones", prim.GetPath())
+            normals = np.where(bad[..., None], _smooth_normals(vertices, corners), normals)
+    else:
+        normals = _smooth_normals(vertices, corners)
     return PrimTriangles(str(prim.GetPath()), vertices, normals, face, double_sided)
 
 

@@ -106,7 +106,7 @@ class MaterialTable:
         self.time, self.log = time, log
         self.records: list[MaterialRecord] = []
         self._by_material: dict[str, int | None] = {}
-        self._by_color: dict[tuple, int] = {}
+        self._by_color: dict[tuple, int] = {}  # (source, r, g, b) -> row
 
     # -- public ------------------------------------------------------------------------------
     def material_for(self, prim: Usd.Prim, gprim: Usd.Prim | None = None) -> int:
@@ -120,18 +120,12 @@ class MaterialTable:
         return self._fallback_row(gprim or prim)
 
     # -- fallbacks ---------------------------------------------------------------------------
-    def _color_row(self, color, name) -> int:
-        key = tuple(np.round(color, 6))
+    def _color_row(self, color, source, name) -> int:
+        key = (source, *np.round(color, 6))
         if key not in self._by_color:
             model = Lambertian(np.asarray(color, dtype=np.float32))
-            self._by_color[key] = self._append(
-                MaterialRecord(
-                    name=name,
-                    model=model,
-                    source="displayColor" if name != "default" else "default",
-                    emission=np.zeros(3),
-                )
-            )
+            record = MaterialRecord(name=name, model=model, source=source, emission=np.zeros(3))
+            self._by_color[key] = self._append(record)
         return self._by_color[key]
 
     def _fallback_row(self, prim) -> int:
@@ -144,8 +138,8 @@ class MaterialTable:
                     self.log.add("non-constant displayColor is averaged", prim.GetPath())
                 color = self._unit(values.mean(axis=0), "displayColor", prim.GetPath())
                 name = "displayColor (" + ", ".join(f"{c:.4g}" for c in color) + ")"
-                return self._color_row(color, name)
-        return self._color_row(np.asarray(DEFAULT_COLOR), "default")
+                return self._color_row(color, "displayColor", name)
+        return self._color_row(np.asarray(DEFAULT_COLOR), "default", "default")
 
     def _append(self, record: MaterialRecord) -> int:
         self.records.append(record)

@@ -383,6 +383,17 @@ def Xform "W"
         int[] curveVertexCounts = [2]
         point3f[] points = [(0, 0, 0), (1, 1, 1)]
     }
+    def PointInstancer "scatter"
+    {
+        def Cube "prototype"
+        {
+        }
+    }
+    def Cube "glowing" (
+        prepend apiSchemas = ["MeshLightAPI"]
+    )
+    {
+    }
 }
 """
 
@@ -438,6 +449,10 @@ def test_every_prim_type(tmp_path):
         assert np.all(outward > 0), name
     warned(warnings, "fewer than 3 vertices", "/W/ngons")
     warned(warnings, "prim type BasisCurves is not supported", "/W/curves")
+    warned(warnings, "PointInstancer is not supported", "/W/scatter")
+    assert "/W/scatter/prototype" not in scene.prim_names
+    warned(warnings, "MeshLightAPI is not supported", "/W/glowing")
+    assert "/W/glowing" in scene.prim_names
 
 
 QUAD = """\
@@ -492,7 +507,7 @@ def Mesh "m"
 
 
 def normals_text(values, interpolation, name="normals", indices=None):
-    text = f"normal3f[] {name} = {values} (\n        interpolation = \"{interpolation}\"\n    )"
+    text = f'normal3f[] {name} = {values} (\n        interpolation = "{interpolation}"\n    )'
     if indices is not None:
         text += f"\n    int[] {name}:indices = {indices}"
     return text
@@ -508,8 +523,9 @@ def normals_text(values, interpolation, name="normals", indices=None):
             [[1, 0, 0], [0, 1, 0], [0, 0, 1], [1, 0, 0], [0, 0, 1], [0, 0, -1]],
         ),
         (
-            normals_text("[(1, 0, 0), (0, 1, 0)]", "faceVarying", "primvars:normals",
-                         "[0, 0, 1, 1, 1, 0]"),
+            normals_text(
+                "[(1, 0, 0), (0, 1, 0)]", "faceVarying", "primvars:normals", "[0, 0, 1, 1, 1, 0]"
+            ),
             [[1, 0, 0], [1, 0, 0], [0, 1, 0], [0, 1, 0], [0, 1, 0], [1, 0, 0]],
         ),
         ("", [[0, 0, 1]] * 6),
