@@ -95,10 +95,12 @@ class BVH(eqx.Module):
 
     @property
     def leaf_size(self) -> int:
+        """Triangle slots per leaf."""
         return int(self.leaf_ids.shape[1])
 
     @property
     def num_nodes(self) -> int:
+        """`N`, internal nodes and leaves together."""
         return int(self.child.shape[0])
 
     @property
@@ -204,7 +206,7 @@ def build(triangles, *, leaf_size: int = LEAF_SIZE, bins: int = BINS) -> BVH:
 
     - `triangles`: vertex positions `(T, 3, 3)` (triangle, corner, xyz), any float dtype;
       stored as float32. `T = 0` gives an empty tree that every ray misses.
-    - `leaf_size`: most triangles per leaf (the traversal unrolls this many tests).
+    - `leaf_size`: most triangles per leaf (the traversal tests this many slots per leaf).
     - `bins`: SAH bins per axis.
 
     **Returns:** a `BVH` of JAX arrays (see the module docstring for the layout).

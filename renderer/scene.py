@@ -85,6 +85,7 @@ class Geometry(eqx.Module):
 
     @property
     def num_triangles(self) -> int:
+        """`T`, the number of triangles."""
         return int(self.vertices.shape[0])
 
 
@@ -267,6 +268,7 @@ class MaterialRecord:
 
     @property
     def emissive(self) -> bool:
+        """Whether the material emits (any channel of `emission` above 0)."""
         return bool(np.any(np.asarray(self.emission) > 0))
 
 
@@ -292,11 +294,9 @@ def group_materials(records) -> tuple[tuple[MaterialGroup, ...], np.ndarray, np.
     structures: dict = {}
     for index, record in enumerate(records):
         structures.setdefault(jax.tree.structure(record.model), []).append(index)
-    groups, group_of, slot_of = (
-        [],
-        np.zeros(len(records), np.int32),
-        np.zeros(len(records), np.int32),
-    )
+    groups = []
+    group_of = np.zeros(len(records), np.int32)
+    slot_of = np.zeros(len(records), np.int32)
     for g, members in enumerate(structures.values()):
         models = [records[m].model for m in members]
         stacked = jax.tree.map(lambda *leaves: jnp.stack(leaves), *models)

@@ -75,10 +75,6 @@ def transform_normals(matrix: np.ndarray, normals) -> np.ndarray:
     return out / np.where(length > 0, length, 1.0)
 
 
-def transform_vectors(matrix: np.ndarray, vectors) -> np.ndarray:
-    return np.asarray(vectors, dtype=np.float64).reshape(-1, 3) @ matrix[:3, :3].T
-
-
 def get_value(prim: Usd.Prim, name: str, time: Usd.TimeCode, default=None):
     """The value of attribute `name`, or `default` when it is neither authored nor has a
     schema fallback."""
