@@ -8,6 +8,7 @@ import json
 import math
 import textwrap
 
+import jax
 import numpy as np
 import pytest
 from conftest import shared_file
@@ -893,6 +894,15 @@ def test_materials(tmp_path):
     assert grey.source == "default"
     np.testing.assert_allclose(np.asarray(grey.model.albedo), 0.18, rtol=1e-6)
     assert {m.name for m in scene.materials} >= {"/M/metal", "/M/spec", "/M/fitted", "/M/partial"}
+    # Grouped by structure: each group's stacked model holds its members' parameters.
+    groups, group_of, slot_of = scene.material_groups()
+    assert len(groups) == len({jax.tree.structure(m.model) for m in scene.materials}) > 1
+    for index, record in enumerate(scene.materials):
+        stacked = groups[group_of[index]].model
+        assert groups[group_of[index]].materials[slot_of[index]] == index
+        for mine, theirs in zip(jax.tree.leaves(record.model), jax.tree.leaves(stacked),
+                                strict=True):
+            np.testing.assert_array_equal(np.asarray(theirs)[slot_of[index]], np.asarray(mine))
 
 
 # ---------------------------------------------------------------------------------------
@@ -949,6 +959,21 @@ def test_cameras(tmp_path):
     assert scene.info.camera_path == "/second"
     with pytest.raises(StageError, match="/box is not a camera.*/first, /second"):
         load_stage(path, camera="/box")
+
+
+def test_in_memory_stage():
+    from pxr import Usd, UsdGeom, UsdLux
+
+    stage = Usd.Stage.CreateInMemory()
+    UsdGeom.SetStageMetersPerUnit(stage, 1.0)
+    UsdGeom.Sphere.Define(stage, "/ball").CreateRadiusAttr(0.5)
+    UsdLux.DistantLight.Define(stage, "/sun").CreateIntensityAttr(3.0)
+    scene, _ = load_stage(stage, sphere_level=0)
+    assert scene.geometry.num_triangles == 20
+    assert scene.light_types == ("distant",)
+    # angle 0.53° (the fallback), not normalized: irradiance = 3 · π sin²(0.265°).
+    expected = 3.0 * math.pi * math.sin(math.radians(0.265)) ** 2
+    assert float(scene.lights.distant.irradiance[0, 0]) == pytest.approx(expected, rel=1e-4)
 
 
 def test_default_camera_frames_the_scene(tmp_path):
