@@ -900,8 +900,9 @@ def test_materials(tmp_path):
     for index, record in enumerate(scene.materials):
         stacked = groups[group_of[index]].model
         assert groups[group_of[index]].materials[slot_of[index]] == index
-        for mine, theirs in zip(jax.tree.leaves(record.model), jax.tree.leaves(stacked),
-                                strict=True):
+        for mine, theirs in zip(
+            jax.tree.leaves(record.model), jax.tree.leaves(stacked), strict=True
+        ):
             np.testing.assert_array_equal(np.asarray(theirs)[slot_of[index]], np.asarray(mine))
 
 
