@@ -32,7 +32,7 @@ import optimistix as optx
 
 from brdf import ModelSpec
 
-from .lm import levenberg_marquardt
+from .lm import levenberg_marquardt, linearize
 from .losses import LOSSES, all_losses, residuals
 from .parametrize import Parametrization
 from .result import FitResult
@@ -123,9 +123,7 @@ def _residual_fn(param: Parametrization, loss: str):
 def _diagnostics(param: Parametrization, loss: str, y, data):
     """All losses, and the Jacobian-based uncertainty and rank, at the optimum `y`."""
     wi, wo, value, weight = data
-    fn = _residual_fn(param, loss)
-    r = fn(y, data)
-    jac = jax.jacfwd(fn)(y, data)
+    r, jac = linearize(_residual_fn(param, loss), y, data)
     jtj = jac.T @ jac
     evals, evecs = jnp.linalg.eigh(jtj)
     null = evals <= 1e-7 * jnp.maximum(jnp.max(evals), 1e-30)

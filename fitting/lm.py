@@ -36,7 +36,8 @@ class LMState(NamedTuple):
     done: jax.Array
 
 
-def _linearize(fn, y, args):
+def linearize(fn, y, args):
+    """Residuals `fn(y, args)` and their Jacobian `(M, P)`, from one forward pass."""
     r, jvp = jax.linearize(lambda z: fn(z, args), y)
     jac = jax.vmap(jvp, out_axes=1)(jnp.eye(y.shape[0], dtype=y.dtype))
     return r, jac
@@ -49,7 +50,7 @@ def levenberg_marquardt(fn, y0, args, *, max_steps=200, ftol=1e-7, xtol=1e-7, gt
     **Returns:** `(y, num_steps, code)`, `code` 0 when a tolerance was met, 1 at `max_steps`.
     Non-finite trial points are rejected like uphill steps, so `y` stays finite.
     """
-    r, jac = _linearize(fn, y0, args)
+    r, jac = linearize(fn, y0, args)
     jtj = jac.T @ jac
     state = LMState(
         y=y0, r=r, cost=jnp.sum(r * r), jtj=jtj, g=jac.T @ r,
@@ -66,7 +67,7 @@ def levenberg_marquardt(fn, y0, args, *, max_steps=200, ftol=1e-7, xtol=1e-7, gt
         h = jnp.linalg.solve(s.jtj + s.mu * d * eye, -s.g)
         small_step = jnp.linalg.norm(h) <= xtol * (jnp.linalg.norm(s.y) + xtol)
         y_new = s.y + h
-        r_new, jac_new = _linearize(fn, y_new, args)
+        r_new, jac_new = linearize(fn, y_new, args)
         cost_new = jnp.sum(r_new * r_new)
         predicted = jnp.dot(h, s.mu * d * h - s.g)  # 2 (L(0) - L(h)) of the MNT gain ratio
         rho = (s.cost - cost_new) / jnp.where(predicted > 0, predicted, 1e-30)
