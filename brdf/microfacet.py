@@ -227,7 +227,9 @@ class Beckmann(AbstractMicrofacet):
         ok = m[..., 2] > 0
         z2s = jnp.where(ok, z2, 1.0)
         expo = -((m[..., 0] / au) ** 2 + (m[..., 1] / av) ** 2) / z2s
-        d = jnp.exp(expo) / (jnp.pi * au * av * z2s * z2s)
+        # In log space: near the horizon `1 / z⁴` overflows (and its derivative first, in
+        # float32) where `exp(expo)` has underflowed to 0, which would give `inf · 0`.
+        d = jnp.exp(expo - jnp.log(jnp.pi * au * av) - 2.0 * jnp.log(z2s))
         return jnp.where(ok, d, 0.0)
 
     def smith_lambda(self, v):

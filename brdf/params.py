@@ -52,8 +52,10 @@ class Constraint:
         """Raise `ValueError` naming `name` if any entry of `value` is NaN or out of range."""
         if not is_concrete(value):
             return
-        v = np.asarray(value, dtype=np.float64)
-        bad = ~np.isfinite(v) | (v < self.lo) | (v > self.hi)
+        v = np.asarray(value)
+        # Bounds rounded to the value's precision, so that float32(1e-4) meets a bound of 1e-4.
+        lo, hi = np.asarray(self.lo, v.dtype), np.asarray(self.hi, v.dtype)
+        bad = ~np.isfinite(v) | (v < lo) | (v > hi)
         if bad.any():
             idx = tuple(int(i) for i in np.argwhere(bad)[0])
             where = f" at index {idx}" if v.ndim else ""

@@ -19,6 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from conftest import brdf_cases, cast_model, eval_pdf, random_hemisphere
+from jax.test_util import check_grads
 
 import brdf
 from brdf import frame
@@ -327,3 +328,29 @@ def test_registry_unknown_names_are_clear_errors(name, message):
 def test_registry_reports_missing_and_unknown_parameters():
     with pytest.raises(ValueError, match=r"missing parameters \['f0'\], unknown \['beta'\]"):
         brdf.get_model("ggx")(alpha=0.1, beta=1.0)
+
+
+# --------------------------------------------------------------------------------------
+# Gradients
+# --------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("name", CASES)
+@pytest.mark.parametrize("method", ["eval", "pdf"])
+def test_gradients_match_finite_differences(name, method, rng):
+    """Reverse-mode gradients of `eval` and `pdf` with respect to every parameter and to both
+    directions (`wi` unit, `wo` not: both branches of `frame.normalize`) agree with central
+    differences, in float64, near the mirror configuration where every lobe is non-zero."""
+    wo = random_hemisphere(rng, 8, grazing_fraction=0.0)
+    wi = wo * np.array([-1.0, -1.0, 1.0]) + rng.normal(scale=0.02, size=wo.shape)
+    wi[:, 2] = np.abs(wi[:, 2])
+    wi /= np.linalg.norm(wi, axis=1, keepdims=True)
+    with jax.enable_x64(True):
+        params, static = eqx.partition(cast_model(CASES[name](), jnp.float64), eqx.is_inexact_array)
+
+        def fn(params, wi, wo):
+            return getattr(eqx.combine(params, static), method)(wi, wo)
+
+        args = (params, jnp.asarray(wi), jnp.asarray(0.6 * wo))
+        assert np.all(np.asarray(fn(*args)) > 0)
+        check_grads(fn, args, order=1, modes=("rev",), eps=1e-6, rtol=1e-5)
