@@ -4,12 +4,15 @@ towards the light, `wo` towards the viewer, values in 1/sr without the cosine)."
 from .base import AbstractBRDF, AbstractLobe
 from .blinn_phong import BlinnPhong
 from .fresnel import AbstractFresnel, Conductor, Dielectric, NoFresnel, Schlick
+from .halfvector_sampling import HalfVectorSampler
 from .lambertian import Lambertian
 from .microfacet import AbstractMicrofacet, Beckmann, GGX
+from .neural import NeuralBRDF
 from .params import Constraint, Interval, ParamSpec, Positive, UnitInterval
 from .phong import Phong
 from .registry import ModelSpec, get_model, model_names
 from .sum import Sum
+from .tabulated import Tabulated
 
 __all__ = [
     "AbstractBRDF",
@@ -22,15 +25,18 @@ __all__ = [
     "Constraint",
     "Dielectric",
     "GGX",
+    "HalfVectorSampler",
     "Interval",
     "Lambertian",
     "ModelSpec",
+    "NeuralBRDF",
     "NoFresnel",
     "ParamSpec",
     "Phong",
     "Positive",
     "Schlick",
     "Sum",
+    "Tabulated",
     "UnitInterval",
     "get_model",
     "model_names",

@@ -14,6 +14,9 @@ has a direction at or below the horizon).
 **Writing**: `write_table` stores the number `x` whose product with the scale is the value
 exactly when one exists (the nearest float64 to `value / scale` otherwise), so that read, write,
 read returns identical values. `save` bins samples into cells (`to_table`).
+
+**As a model**: `load_tabulated` reads a file as a `brdf.Tabulated` (trilinear interpolation,
+invalid cells masked), `save_tabulated` writes one; write then read returns the same table.
 """
 
 from __future__ import annotations
@@ -22,6 +25,8 @@ import os
 from pathlib import Path
 
 import numpy as np
+
+from brdf import Tabulated
 
 from . import halfdiff
 from .atomic import atomic_path
@@ -134,3 +139,19 @@ def to_table(samples: Samples) -> np.ndarray:
 def save(samples: Samples, path: str | os.PathLike) -> Path:
     """Write samples as a MERL file (binned by `to_table`), atomically."""
     return write_table(path, to_table(samples))
+
+
+def load_tabulated(path: str | os.PathLike) -> Tabulated:
+    """Read a MERL `.binary` file as a `brdf.Tabulated` model (negative cells invalid)."""
+    path = Path(path)
+    table = read_table(path)
+    try:
+        return Tabulated(table)
+    except ValueError as exc:
+        raise ValueError(f"{path}: {exc}") from None
+
+
+def save_tabulated(model: Tabulated, path: str | os.PathLike) -> Path:
+    """Write a `brdf.Tabulated` on MERL's grid as a MERL `.binary` file (invalid cells as
+    `-1`), atomically. Returns the path."""
+    return write_table(path, model.merl_table())
