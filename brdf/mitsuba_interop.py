@@ -2,6 +2,7 @@
 
 - `conductor_ior(name)`: Mitsuba's conductor presets (`Au`, `Ag`, `Cu`, `Al`, ...) as RGB
   `(eta, k)`, read from a Mitsuba `roughconductor` built with `material=name`.
+- `from_native_dict(plugin)`: our exact equivalent of a Mitsuba plugin dict, where one exists.
 - `to_mitsuba(model)`: the Mitsuba BSDF of one of our models: the native plugin dict where
   Mitsuba has the same model (`diffuse`; `roughconductor` for GGX/Beckmann with conductor
   Fresnel and separable masking), else our model wrapped as a Python BSDF (`wrap`).
@@ -72,6 +73,42 @@ def native_dict(model: AbstractBRDF) -> dict | None:
             "sample_visible": True,
         }
     return None
+
+
+def _rgb_value(value) -> np.ndarray:
+    """RGB of a plugin-dict value: a number or `{"type": "rgb", "value": ...}`."""
+    if isinstance(value, dict):
+        if value.get("type") != "rgb":
+            raise ValueError(f"not an rgb value: {value!r}")
+        value = value["value"]
+    return np.broadcast_to(np.asarray(value, dtype=np.float32), 3).copy()
+
+
+def from_native_dict(plugin: dict) -> AbstractBRDF | None:
+    """Our exact equivalent of a Mitsuba plugin dict, or None when there is none.
+
+    The inverse of `native_dict`: `diffuse` -> `Lambertian`; `roughconductor` (GGX or
+    Beckmann, `alpha` or `alpha_u`/`alpha_v`, a `material` preset or `eta`/`k`, no
+    `specular_reflectance` other than 1) -> `GGX`/`Beckmann` with `Conductor` Fresnel and
+    separable masking. Anything else (textures, other plugins such as `roughplastic` or
+    `principled`, whose layered scattering we do not model exactly) gives None.
+    """
+    try:
+        kind = plugin.get("type")
+        if kind == "diffuse":
+            return Lambertian(_rgb_value(plugin.get("reflectance", 0.5)))
+        if kind != "roughconductor" or "specular_reflectance" in plugin:
+            return None
+        cls = {"ggx": GGX, "beckmann": Beckmann}[plugin.get("distribution", "beckmann")]
+        alpha_u = float(plugin.get("alpha_u", plugin.get("alpha", 0.1)))
+        alpha_v = float(plugin.get("alpha_v", plugin.get("alpha", alpha_u)))
+        if "eta" in plugin or "k" in plugin:
+            fresnel = Conductor(_rgb_value(plugin["eta"]), _rgb_value(plugin["k"]))
+        else:
+            fresnel = Conductor.preset(plugin.get("material", "Cu"))
+        return cls(alpha_u, alpha_v, fresnel=fresnel)
+    except (KeyError, TypeError, ValueError):
+        return None
 
 
 def to_mitsuba(model: AbstractBRDF):
