@@ -497,17 +497,26 @@ _SAMPLERS = {
 # ---------------------------------------------------------------------------------------
 
 
+def _nearest_root(center_t, half_width, tmin, tmax):
+    """The smaller of `center_t ∓ half_width` inside `(tmin, tmax)` (`inf` if neither is)."""
+    near, far = center_t - half_width, center_t + half_width
+    ok_near = (near > tmin[..., None]) & (near < tmax[..., None])
+    ok_far = (far > tmin[..., None]) & (far < tmax[..., None])
+    return jnp.where(ok_near, near, jnp.where(ok_far, far, jnp.inf)), ok_near, ok_far, near, far
+
+
 def _hit_sphere(t, o, d, tmin, tmax):
-    """Closest `t` in `(tmin, tmax)` of rays with every sphere row: `(..., N)`."""
+    """Closest `t` in `(tmin, tmax)` of rays with every sphere row: `(..., N)`.
+
+    The discriminant is `r² - |f|²` with `f` the offset of the ray's closest approach from
+    the centre (Haines et al., "Precision improvements for ray/sphere intersection", Ray
+    Tracing Gems 2019), which keeps float32 accurate for small spheres seen from afar."""
     oc = o[..., None, :] - t.center
     b = _dot(oc, d[..., None, :])
-    c = _dot(oc, oc) - t.radius**2
-    disc = b * b - c
-    root = frame.safe_sqrt(disc)
-    near, far = -b - root, -b + root
-    hit_near = (disc >= 0) & (near > tmin[..., None]) & (near < tmax[..., None])
-    hit_far = (disc >= 0) & (far > tmin[..., None]) & (far < tmax[..., None])
-    return jnp.where(hit_near, near, jnp.where(hit_far, far, jnp.inf))
+    f = oc - b[..., None] * d[..., None, :]
+    disc = t.radius**2 - _dot(f, f)
+    best = _nearest_root(-b, frame.safe_sqrt(disc), tmin, tmax)[0]
+    return jnp.where(disc >= 0, best, jnp.inf)
 
 
 def _hit_quad(kind):
@@ -527,6 +536,8 @@ def _hit_quad(kind):
 
 
 def _hit_cylinder(lights, o, d, tmin, tmax):
+    """Closest `t` with the open cylinders' sides: `(..., N)` (the closest-approach form of
+    the discriminant, as `_hit_sphere`, in the plane across the axis)."""
     t = lights.tables.cylinder
     half = t.half_axis
     length = jnp.sqrt(jnp.maximum(_dot(half, half), _TINY))
@@ -536,23 +547,15 @@ def _hit_cylinder(lights, o, d, tmin, tmax):
     o_perp = oc - _dot(oc, w)[..., None] * w
     d_perp = dn - _dot(dn, w)[..., None] * w
     a = _dot(d_perp, d_perp)
-    b = _dot(o_perp, d_perp)
-    c = _dot(o_perp, o_perp) - t.radius**2
-    disc = b * b - a * c
-    root = frame.safe_sqrt(disc)
-    best = jnp.full(disc.shape, jnp.inf, o.dtype)
-    for sign in (1.0, -1.0):  # the far root first, so that the near one wins
-        s = _safe_div(-b + sign * root, a)
-        axial = jnp.abs(_dot(oc, w) + s * _dot(dn, w))
-        ok = (
-            (disc >= 0)
-            & (a > 0)
-            & (axial <= length)
-            & (s > tmin[..., None])
-            & (s < tmax[..., None])
-        )
-        best = jnp.where(ok, s, best)
-    return best
+    center_t = _safe_div(-_dot(o_perp, d_perp), a)
+    f = o_perp + center_t[..., None] * d_perp
+    disc = t.radius**2 - _dot(f, f)
+    half_width = frame.safe_sqrt(_safe_div(disc, a))
+    _, ok_near, ok_far, near, far = _nearest_root(center_t, half_width, tmin, tmax)
+    axial_near = jnp.abs(_dot(oc, w) + near * _dot(dn, w)) <= length
+    axial_far = jnp.abs(_dot(oc, w) + far * _dot(dn, w)) <= length
+    best = jnp.where(ok_near & axial_near, near, jnp.where(ok_far & axial_far, far, jnp.inf))
+    return jnp.where((disc >= 0) & (a > 0), best, jnp.inf)
 
 
 _HITTERS = {

@@ -1,0 +1,134 @@
+"""Mode `direct`: physically based direct lighting with the scene's BRDFs.
+
+For a camera ray, the radiance is what it sees first:
+
+- an analytic emitter (sphere, rect, disk, cylinder light): its emitted radiance
+  (`renderer.lights.emitted`);
+- a triangle: its material's emission (towards its front side, or both sides when
+  `doubleSided`), plus the direct light reflected by its BRDF, estimated by next-event
+  estimation (`estimate_direct`);
+- nothing: the lights at infinity (`renderer.lights.environment`: dome, distant cones).
+
+**The estimator** (one sample per light type per camera sample): for every light type `k` of
+the scene, one light sample `(wi, Li, pdf)` from `renderer.lights.sample`, and
+
+`L_direct = Σ_k f(wi_k, wo) · cos θi · Li / pdf · V`,
+
+with `f` the material's `brdf` model evaluated in the local shading frame
+(`renderer.surface`), `cos θi` on the shading normal, and `V = 1` without shadows, or the
+visibility of the segment to the light with `shadows` (`renderer.bvh.occluded` against the
+triangles and `renderer.lights.occluded` against the emitter shapes, every light type's shadow
+rays in one traversal). This is unbiased for every light type; it converges to what Mitsuba's
+`direct` integrator computes (which adds BSDF sampling with MIS: same expectation, other noise).
+
+**Albedo AOV**: a one-sample estimate of the directional albedo `∫ f cos θi dωi` at the view
+direction (the BRDF's own sampling weight), which the pixel average turns into the albedo.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+
+from . import bvh as bvh_mod
+from . import lights as lights_mod
+from .integrator import AbstractIntegrator, PixelSamples, Rays
+from .lights import LightSet
+from .material_table import MaterialTable
+from .scene import Geometry, Scene
+from .surface import SHADOW_EPSILON, Surface, surface_at
+
+
+def estimate_direct(
+    lights: LightSet, materials: MaterialTable, tree: bvh_mod.BVH, surf: Surface, key, *,
+    shadows: bool,
+):
+    """Next-event estimate `(N, 3)` of the direct light reflected at `surf` towards `surf.wo`.
+
+    **Arguments:**
+
+    - `lights`, `materials`, `tree`: the scene's light set, material table and BVH.
+    - `surf`: shading points (`renderer.surface.Surface`, batch `(N,)`).
+    - `key`: PRNG key (three uniforms per point and light type).
+    - `shadows`: whether to trace shadow rays (static).
+
+    **Returns:** RGB radiance; 0 where `surf.hit` is false.
+    """
+    kinds = lights.kinds
+    n = surf.p.shape[0]
+    u = jax.random.uniform(key, (len(kinds), n, 3), dtype=surf.p.dtype)
+    samples = [lights_mod.sample(lights, kind, surf.p, u[k]) for k, kind in enumerate(kinds)]
+    wi = jnp.concatenate([s.wi for s in samples])
+    every = _tiled(surf, len(kinds))  # (K·N,) layout: light type major
+    wi_local = every.to_local(wi)
+    f = materials.eval(every.material, wi_local, every.to_local(every.wo))
+    weight = jnp.concatenate([s.weight for s in samples])
+    contrib = f * jnp.maximum(wi_local[:, 2], 0.0)[:, None] * weight
+    active = every.hit & jnp.any(contrib > 0, axis=-1)
+    if shadows:
+        distance = jnp.concatenate([s.distance for s in samples])
+        origins = every.spawn(wi)
+        tmax = jnp.where(active, distance * (1.0 - SHADOW_EPSILON), 0.0)
+        blocked = bvh_mod.occluded(tree, origins, wi, tmax) | lights_mod.occluded(
+            lights, origins, wi, tmax
+        )
+        active = active & ~blocked
+    contrib = jnp.where(active[:, None], contrib, 0.0)
+    return contrib.reshape(len(kinds), n, 3).sum(axis=0)
+
+
+def _tiled(surf: Surface, k: int) -> Surface:
+    """`surf` repeated `k` times along its batch axis."""
+    return jax.tree.map(lambda x: jnp.concatenate([x] * k), surf)
+
+
+class DirectIntegrator(AbstractIntegrator):
+    """Mode `direct` (see the module docstring); `shadows` is static."""
+
+    tree: bvh_mod.BVH
+    geometry: Geometry
+    lights: LightSet
+    materials: MaterialTable
+    shadows: bool = eqx.field(static=True)
+
+    @classmethod
+    def from_scene(cls, scene: Scene, tree: bvh_mod.BVH, *, shadows: bool) -> DirectIntegrator:
+        return cls(tree, scene.geometry, LightSet.from_scene(scene),
+                   MaterialTable.from_scene(scene), shadows)
+
+    def li(self, rays: Rays, key) -> PixelSamples:
+        o, d = rays.origins, rays.directions
+        zeros3 = jnp.zeros_like(o)
+        radiance, albedo = zeros3, zeros3
+        surf_hit = jnp.zeros(o.shape[:1], bool)
+        t_surface = jnp.full(o.shape[:1], jnp.inf, o.dtype)
+        normal = zeros3
+        if self.materials.models:
+            key_light, key_albedo = jax.random.split(key)
+            hit = bvh_mod.intersect(self.tree, o, d, rays.tmin, rays.tmax)
+            surf = surface_at(self.geometry, hit, o, d)
+            surf_hit = surf.hit
+            t_surface = jnp.where(surf.hit, surf.t, jnp.inf)
+            facing = surf.front | self.geometry.double_sided[surf.triangle]
+            emission = jnp.where(facing[:, None], self.materials.emission[surf.material], 0.0)
+            reflected = estimate_direct(self.lights, self.materials, self.tree, surf, key_light,
+                                        shadows=self.shadows)
+            radiance = jnp.where(surf.hit[:, None], emission + reflected, 0.0)
+            u = jax.random.uniform(key_albedo, (o.shape[0], 2), dtype=o.dtype)
+            _, _, weight = self.materials.sample(surf.material, surf.to_local(surf.wo), u)
+            albedo = jnp.where(surf.hit[:, None], weight, 0.0)
+            normal = jnp.where(surf.hit[:, None], surf.ns, 0.0)
+        if self.lights.environment_kinds:
+            sky = lights_mod.environment(self.lights, d)
+            radiance = jnp.where(surf_hit[:, None], radiance, sky)
+        distance = jnp.where(surf_hit, t_surface, 0.0)
+        if self.lights.shape_kinds:
+            em = lights_mod.intersect(self.lights, o, d, rays.tmin, jnp.minimum(t_surface,
+                                                                                  rays.tmax))
+            first = jnp.isfinite(em.t)
+            radiance = jnp.where(first[:, None], lights_mod.emitted(self.lights, em, d), radiance)
+            distance = jnp.where(first, em.t, distance)
+            normal = jnp.where(first[:, None], em.normal, normal)
+            albedo = jnp.where(first[:, None], 0.0, albedo)
+        return PixelSamples(radiance, distance, normal, albedo)
