@@ -69,6 +69,20 @@ def _axis(u, n: int, periodic: bool):
     return i0, jnp.minimum(i0 + 1, n - 1), t - i0
 
 
+@eqx.filter_jit
+def _sample_grid(model, theta_h, theta_d, phi_d):
+    """`model`'s values `(n_h, n_d, n_φ, 3)` at the grid's centre angles, `-1` where a centre
+    direction is below the horizon; one row of `θh` at a time."""
+    td, pd = jnp.meshgrid(theta_d, phi_d, indexing="ij")
+
+    def row(th):
+        wi, wo = hd.from_halfdiff(th, td, pd)
+        above = (wi[..., 2] > 0) & (wo[..., 2] > 0)
+        return jnp.where(above[..., None], model.eval(wi, wo), -1.0)
+
+    return jax.lax.map(row, theta_h)
+
+
 class Tabulated(AbstractBRDF):
     """An isotropic BRDF tabulated on MERL's half/difference grid; see the module docstring.
 
@@ -87,8 +101,7 @@ class Tabulated(AbstractBRDF):
         if not valid.any():
             raise ValueError("Tabulated.table: every cell is invalid (negative)")
         values = np.where(valid[..., None], np.moveaxis(table, 0, -1), 0.0)
-        dtype = table.dtype if np.issubdtype(table.dtype, np.floating) else np.float64
-        self.values = jnp.asarray(values.astype(dtype))
+        self.values = jnp.asarray(values)
         self.valid = jnp.asarray(valid)
         self.sampler = HalfVectorSampler.from_grid(values, valid)
 
@@ -96,15 +109,7 @@ class Tabulated(AbstractBRDF):
     def from_model(cls, model: AbstractBRDF, cells=hd.MERL_CELLS) -> Tabulated:
         """`model` sampled at the cell centres of the grid (`φh = 0`: for an anisotropic model,
         its slice there); cells with a centre direction below the horizon are invalid."""
-        theta_h, theta_d, phi_d = hd.cell_centres(cells)
-        td, pd = jnp.meshgrid(theta_d, phi_d, indexing="ij")
-
-        def row(th):
-            wi, wo = hd.from_halfdiff(th, td, pd)
-            above = (wi[..., 2] > 0) & (wo[..., 2] > 0)
-            return jnp.where(above[..., None], model.eval(wi, wo), -1.0)
-
-        table = eqx.filter_jit(lambda m, t: jax.lax.map(row, t))(model, theta_h)
+        table = _sample_grid(model, *hd.cell_centres(cells))
         return cls(np.moveaxis(np.asarray(table), -1, 0))
 
     def merl_table(self) -> np.ndarray:
@@ -122,13 +127,11 @@ class Tabulated(AbstractBRDF):
         num = jnp.zeros(wi.shape, dtype=wi.dtype)
         den = jnp.zeros(wi.shape[:-1], dtype=wi.dtype)
         for corner in itertools.product((0, 1), repeat=3):
-            index = tuple(ax[c] for ax, c in zip(axes, corner, strict=True))
-            weight = jnp.prod(
-                jnp.stack(
-                    [ax[2] if c else 1.0 - ax[2] for ax, c in zip(axes, corner, strict=True)]
-                ),
-                axis=0,
-            )
+            index, weight = [], 1.0
+            for (i0, i1, frac), upper in zip(axes, corner, strict=True):
+                index.append(i1 if upper else i0)
+                weight = weight * (frac if upper else 1.0 - frac)
+            index = tuple(index)
             weight = weight * self.valid[index].astype(wi.dtype)
             num = num + weight[..., None] * self.values[index].astype(wi.dtype)
             den = den + weight
