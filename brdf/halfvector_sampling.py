@@ -5,7 +5,7 @@ half-vector distribution, mixed half and half with the cosine-weighted hemispher
 | --- | --- | --- |
 | `cdf` | `(n_h + 1,)` float | cumulative probability of the half-vector cells (MERL's warped `θh` axis, `n_h` cells) |
 | `density` | `(n_h,)` float | density of `h` per steradian within each cell |
-| `albedo` | float | the BRDF's hemispherical albedo `(1/π) ∫∫ f cos θi cos θo` on the grid (for `sampling_weight`) |
+| `albedo` | float | the hemispherical albedo `(1/π) ∫∫ f cos θi cos θo dωi dωo` of the grid values, channel mean (for `sampling_weight`) |
 
 **Sampler** (`sample_wi`): with probability `SPECULAR = 1/2`, draw a half vector `h`: a `θh`
 cell from `cdf`, then `cos θh` uniform within the cell and `φh` uniform (so the density per
