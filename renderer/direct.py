@@ -10,7 +10,8 @@ For a camera ray, the radiance is what it sees first:
 - nothing: the lights at infinity (`renderer.lights.environment`: dome, distant cones).
 
 **The estimator** (one sample per light type per camera sample): for every light type `k` of
-the scene, one light sample `(wi, Li, pdf)` from `renderer.lights.sample`, and
+the scene, one light sample `(wi, Li, pdf)` from `renderer.lights.sample` (the dome sampled
+cosine-weighted about the shading normal), and
 
 `L_direct = Σ_k f(wi_k, wo) · cos θi · Li / pdf · V`,
 
@@ -58,7 +59,9 @@ def estimate_direct(
     kinds = lights.kinds
     n = surf.p.shape[0]
     u = jax.random.uniform(key, (len(kinds), n, 3), dtype=surf.p.dtype)
-    samples = [lights_mod.sample(lights, kind, surf.p, u[k]) for k, kind in enumerate(kinds)]
+    samples = [
+        lights_mod.sample(lights, kind, surf.p, u[k], surf.ns) for k, kind in enumerate(kinds)
+    ]
     wi = jnp.concatenate([s.wi for s in samples])
     every = _tiled(surf, len(kinds))  # (K·N,) layout: light type major
     wi_local = every.to_local(wi)

@@ -31,6 +31,8 @@ from PIL import Image
 from fitting.atomic import atomic_path
 
 AOV_SHAPES = {"depth": 2, "normal": 3, "albedo": 3}
+FILE_MODE = 0o644
+"""Permissions of written images (the temporary file of `atomic_path` is private)."""
 
 
 class NonFiniteError(ValueError):
@@ -86,6 +88,7 @@ def write_exr(path: str | os.PathLike, image, aovs: Mapping[str, np.ndarray] | N
     header.update({str(k): str(v) for k, v in (attributes or {}).items()})
     with atomic_path(path) as tmp, OpenEXR.File(header, channels) as f:
         f.write(str(tmp))
+        os.chmod(tmp, FILE_MODE)
 
 
 def read_exr(path: str | os.PathLike) -> tuple[np.ndarray, dict]:
@@ -123,3 +126,4 @@ def write_png(path: str | os.PathLike, image, exposure: float = 0.0) -> None:
     pixels = preview(image, exposure)
     with atomic_path(path) as tmp:
         Image.fromarray(pixels).save(tmp, format="PNG")
+        os.chmod(tmp, FILE_MODE)

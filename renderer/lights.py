@@ -33,10 +33,11 @@ row of table `k` is weighed against `pmf[k][row] · pdf(point)` of that table al
 | --- | --- | --- |
 | `point` | the position (delta) | 1 (`delta`; the `radiance` is `I · shaping / d²`) |
 | `sphere` | uniform in the cone the sphere subtends (Shirley & Wang 1996; Mitsuba's `sphere`) | `1 / (2π (1 - cos θmax))`; a point inside the sphere receives nothing (the one-sided emitter faces away) |
-| `rect`, `disk` | uniform by area (the disk through the concentric map) | `d² / (A |cos θl|)` |
+| `rect` | uniform in solid angle (Ureña et al. 2013's spherical rectangles) when its edges are orthogonal and it subtends at least `SPHERICAL_RECT_MIN_SOLID_ANGLE`, else uniform by area | `1 / Ω`, or `d² / (A |cos θl|)` |
+| `disk` | uniform by area (the concentric map) | `d² / (A |cos θl|)` |
 | `cylinder` | uniform by area of the side | `d² / (A |cos θl|)` |
 | `distant` | uniform in the cone of `half_angle`; `half_angle = 0` is a delta | `1 / (2π (1 - cos θ))`, or 1 and `delta` (the `radiance` is then the irradiance) |
-| `dome` | uniform on the sphere of directions (no importance sampling of a texture) | `1 / 4π` |
+| `dome` | uniform on the sphere of directions, or cosine-weighted about the shading normal when `sample` gets one (no importance sampling of a texture) | `1 / 4π`, or `cos θ / π` |
 | `mesh` | a triangle by power, then uniform by area (`√u` warp) | `d² / (A |cos θl|)` |
 
 **Shaping** (`ShapingAPI`, as `renderer.scene.Shaping` defines it) multiplies the emission of
@@ -69,6 +70,9 @@ SHAPE_KINDS = ("sphere", "rect", "disk", "cylinder")
 """Light types with an analytic emitting shape that rays can hit (order = `EmitterHit.kind`)."""
 
 _LUMA = np.array([0.2126, 0.7152, 0.0722])
+SPHERICAL_RECT_MIN_SOLID_ANGLE = 1e-2
+"""Rect lights subtending less (sr) are sampled by area: float32 loses the spherical
+rectangle's angles there, and area sampling is nearly uniform in solid angle anyway."""
 _INV_4PI = 1.0 / (4.0 * np.pi)
 _TINY = 1e-30
 
@@ -306,7 +310,7 @@ def shaping_factor(shaping: Shaping, row, axis, emit_dir, normal):
 # ---------------------------------------------------------------------------------------
 
 
-def sample(lights: LightSet, kind: str, p, u) -> LightSample:
+def sample(lights: LightSet, kind: str, p, u, normal=None) -> LightSample:
     """Sample one light of table `kind` as seen from the points `p`.
 
     **Arguments:**
@@ -316,11 +320,18 @@ def sample(lights: LightSet, kind: str, p, u) -> LightSample:
     - `p`: shading points `(..., 3)`, world frame.
     - `u`: uniform numbers `(..., 3)` in `[0, 1)`: the first selects the row, the other two
       place the point.
+    - `normal`: optional unit shading normals `(..., 3)`. Given, the dome is sampled
+      cosine-weighted about them (`pdf = cos θ / π`, none below their horizon, where the
+      reflected light is zero anyway) instead of uniformly; `environment_pdf` must then get
+      the same normals.
 
     **Returns:** a `LightSample` (see its docstring and the module's table).
     """
     row, p_row = _select(lights, kind, u[..., 0])
-    s = _SAMPLERS[kind](lights, row, p, u[..., 1:])
+    if kind == "dome" and normal is not None:
+        s = _sample_dome_cosine(lights, row, p, u[..., 1:], normal)
+    else:
+        s = _SAMPLERS[kind](lights, row, p, u[..., 1:])
     return s._replace(pdf=s.pdf * p_row)
 
 
@@ -383,17 +394,102 @@ def _area_sample(table, row, p, point, normal, area, front_only=True):
     return LightSample(wi, dist, radiance, jnp.where(lit, pdf, 0.0), jnp.zeros(dist.shape, bool))
 
 
-def _sample_quad(kind):
-    def sampler(lights, row, p, u):
-        t = getattr(lights.tables, kind)
-        if kind == "rect":
-            a, b = 2.0 * u[..., 0] - 1.0, 2.0 * u[..., 1] - 1.0
-        else:
-            a, b = _concentric_disk(u)
-        point = t.center[row] + a[..., None] * t.half_u[row] + b[..., None] * t.half_v[row]
-        return _area_sample(t, row, p, point, t.normal[row], t.area[row])
+def _sample_disk(lights, row, p, u):
+    t = lights.tables.disk
+    a, b = _concentric_disk(u)
+    point = t.center[row] + a[..., None] * t.half_u[row] + b[..., None] * t.half_v[row]
+    return _area_sample(t, row, p, point, t.normal[row], t.area[row])
 
-    return sampler
+
+class _RectView(NamedTuple):
+    """A rect light seen from `p` in the frame of its edges (Ureña et al. 2013, §3): unit
+    edge directions `x`, `y` and `z` (flipped to point away from `p`), the rectangle's
+    extent `[x0, x1] × [y0, y1]` in that frame at depth `z0 <= 0`, the solid angle `omega`
+    and whether spherical sampling applies (`spherical`: orthogonal edges, `omega` large
+    enough for float32)."""
+
+    x: Array
+    y: Array
+    z: Array
+    x0: Array
+    x1: Array
+    y0: Array
+    y1: Array
+    z0: Array
+    omega: Array
+    spherical: Array
+
+
+def _triangle_solid_angle(a, b, c):
+    """Solid angle of the triangle `(a, b, c)` seen from the origin (Van Oosterom &
+    Strackee 1983), accurate for small triangles."""
+    la, lb, lc = (jnp.sqrt(_dot(v, v)) for v in (a, b, c))
+    num = jnp.abs(_dot(a, jnp.cross(b, c)))
+    den = la * lb * lc + _dot(a, b) * lc + _dot(a, c) * lb + _dot(b, c) * la
+    return 2.0 * jnp.arctan2(num, den)
+
+
+def _rect_view(t, row, p) -> _RectView:
+    ex, ey = 2.0 * t.half_u[row], 2.0 * t.half_v[row]
+    exl, eyl = jnp.sqrt(_dot(ex, ex)), jnp.sqrt(_dot(ey, ey))
+    x, y = ex / exl[..., None], ey / eyl[..., None]
+    z = jnp.cross(x, y)
+    d = t.center[row] - t.half_u[row] - t.half_v[row] - p
+    z0 = _dot(d, z)
+    z = jnp.where((z0 > 0)[..., None], -z, z)
+    z0 = -jnp.abs(z0)
+    x0, y0 = _dot(d, x), _dot(d, y)
+    x1, y1 = x0 + exl, y0 + eyl
+    corner = lambda a, b: jnp.stack([a, b, z0], axis=-1)  # noqa: E731
+    v00, v10, v11, v01 = corner(x0, y0), corner(x1, y0), corner(x1, y1), corner(x0, y1)
+    omega = _triangle_solid_angle(v00, v10, v11) + _triangle_solid_angle(v00, v11, v01)
+    orthogonal = jnp.abs(_dot(x, y)) < 1e-5
+    return _RectView(x, y, z, x0, x1, y0, y1, z0, omega,
+                     orthogonal & (omega > SPHERICAL_RECT_MIN_SOLID_ANGLE))
+
+
+def _angle_between(a, b):
+    """The angle between unit vectors, accurate near 0 and π."""
+    return jnp.where(_dot(a, b) < 0,
+                     jnp.pi - 2.0 * jnp.arcsin(jnp.clip(0.5 * jnp.sqrt(_dot(a + b, a + b)), 0, 1)),
+                     2.0 * jnp.arcsin(jnp.clip(0.5 * jnp.sqrt(_dot(b - a, b - a)), 0, 1)))
+
+
+def _spherical_rect_point(v: _RectView, p, u):
+    """A point of the rectangle uniform in solid angle from `p` (Ureña, Fajardo & King 2013,
+    "An area-preserving parametrization for spherical rectangles", Alg. 1; pbrt-v4's form)."""
+    corner = lambda a, b: jnp.stack([a, b, v.z0], axis=-1)  # noqa: E731
+    v00, v10, v11, v01 = corner(v.x0, v.y0), corner(v.x1, v.y0), corner(v.x1, v.y1), corner(
+        v.x0, v.y1)
+    n0, n1 = frame.normalize(jnp.cross(v00, v10)), frame.normalize(jnp.cross(v10, v11))
+    n2, n3 = frame.normalize(jnp.cross(v11, v01)), frame.normalize(jnp.cross(v01, v00))
+    g0, g1 = _angle_between(-n0, n1), _angle_between(-n1, n2)
+    g2, g3 = _angle_between(-n2, n3), _angle_between(-n3, n0)
+    b0, b1 = n0[..., 2], n2[..., 2]
+    au = u[..., 0] * (g0 + g1 - 2.0 * jnp.pi) + (u[..., 0] - 1.0) * (g2 + g3)
+    fu = _safe_div(jnp.cos(au) * b0 - b1, jnp.sin(au))
+    cu = jnp.sign(fu) / jnp.sqrt(fu * fu + b0 * b0)
+    cu = jnp.clip(jnp.where(fu == 0, 0.0, cu), -1.0 + 1e-6, 1.0 - 1e-6)
+    xu = jnp.clip(-(cu * v.z0) / frame.safe_sqrt(1.0 - cu * cu), v.x0, v.x1)
+    dd = jnp.sqrt(xu * xu + v.z0 * v.z0)
+    h0 = v.y0 / jnp.sqrt(dd * dd + v.y0 * v.y0)
+    h1 = v.y1 / jnp.sqrt(dd * dd + v.y1 * v.y1)
+    hv = h0 + u[..., 1] * (h1 - h0)
+    yv = jnp.where(hv * hv < 1.0 - 1e-6, _safe_div(hv * dd, frame.safe_sqrt(1.0 - hv * hv)), v.y1)
+    return p + xu[..., None] * v.x + yv[..., None] * v.y + v.z0[..., None] * v.z
+
+
+def _sample_rect(lights, row, p, u):
+    """Uniform in the solid angle of the rectangle where `_RectView.spherical`, else uniform
+    by area."""
+    t = lights.tables.rect
+    view = _rect_view(t, row, p)
+    on_sphere = _spherical_rect_point(view, p, u)
+    by_area = (t.center[row] + (2.0 * u[..., 0] - 1.0)[..., None] * t.half_u[row]
+               + (2.0 * u[..., 1] - 1.0)[..., None] * t.half_v[row])
+    point = jnp.where(view.spherical[..., None], on_sphere, by_area)
+    s = _area_sample(t, row, p, point, t.normal[row], t.area[row])
+    return s._replace(pdf=jnp.where(view.spherical & (s.pdf > 0), 1.0 / view.omega, s.pdf))
 
 
 def _cylinder_frame(t, row):
@@ -445,6 +541,14 @@ def _sample_dome(lights, row, p, u):
     )
 
 
+def _sample_dome_cosine(lights, row, p, u, normal):
+    wi = frame.to_world(frame.cosine_hemisphere(u), normal)
+    inf = jnp.full(p.shape[:-1], jnp.inf, p.dtype)
+    radiance = _dome_radiance(lights.tables.dome, row, wi)
+    pdf = jnp.maximum(_dot(wi, normal), 0.0) / jnp.pi
+    return LightSample(wi, inf, radiance, pdf, jnp.zeros(inf.shape, bool))
+
+
 def _sample_mesh(lights, row, p, u):
     t = lights.tables.mesh
     v = lights.mesh_vertices[row]
@@ -470,21 +574,33 @@ def _sample_mesh(lights, row, p, u):
 
 
 def _dome_radiance(dome, row, w):
-    """`radiance · texture(w)` of dome rows (the latlong mapping of `renderer.scene`)."""
+    """`radiance · texture(w)` of dome rows: the latlong mapping of `renderer.scene`, filtered
+    bilinearly as Mitsuba's `envmap` does: with `u`, `v` in `[0, 1]` the column and row
+    coordinates are `u W - 1/2` (wrapping around in longitude) and `v (H - 1)` (the first and
+    last rows on the poles)."""
     local = jnp.einsum("...ji,...j->...i", dome.rotation[row], w)
     lat = jnp.arcsin(jnp.clip(local[..., 1], -1.0, 1.0))
     lon = jnp.arctan2(local[..., 0], local[..., 2])
     h, wdt = dome.texture.shape[:2]
-    col = jnp.clip(jnp.floor((jnp.pi - lon) / (2.0 * jnp.pi) * wdt), 0, wdt - 1).astype(jnp.int32)
-    r = jnp.clip(jnp.floor((0.5 * jnp.pi - lat) / jnp.pi * h), 0, h - 1).astype(jnp.int32)
-    return dome.radiance[row] * dome.texture[r, col]
+    x = (jnp.pi - lon) / (2.0 * jnp.pi) * wdt - 0.5
+    y = jnp.clip((0.5 * jnp.pi - lat) / jnp.pi * (h - 1.0), 0.0, h - 1.0)
+    x0, y0 = jnp.floor(x), jnp.minimum(jnp.floor(y), h - 2.0) if h > 1 else jnp.zeros_like(y)
+    fx, fy = (x - x0)[..., None], (y - y0)[..., None]
+    c0 = jnp.mod(x0, wdt).astype(jnp.int32)
+    c1 = jnp.mod(x0 + 1, wdt).astype(jnp.int32)
+    r0 = y0.astype(jnp.int32)
+    r1 = jnp.minimum(r0 + 1, h - 1)
+    t = dome.texture
+    top = t[r0, c0] * (1.0 - fx) + t[r0, c1] * fx
+    bottom = t[r1, c0] * (1.0 - fx) + t[r1, c1] * fx
+    return dome.radiance[row] * (top * (1.0 - fy) + bottom * fy)
 
 
 _SAMPLERS = {
     "point": _sample_point,
     "sphere": _sample_sphere,
-    "rect": _sample_quad("rect"),
-    "disk": _sample_quad("disk"),
+    "rect": _sample_rect,
+    "disk": _sample_disk,
     "cylinder": _sample_cylinder,
     "distant": _sample_distant,
     "dome": _sample_dome,
@@ -639,6 +755,9 @@ def hit_pdf(lights: LightSet, hit: EmitterHit, p):
         else:
             wi, dist = _toward(p, hit.point)
             pdf = _area_pdf_to_solid_angle(1.0 / t.area[hit.row], dist, _dot(hit.normal, wi))
+            if kind == "rect":
+                view = _rect_view(t, hit.row, p)
+                pdf = jnp.where(view.spherical, 1.0 / view.omega, pdf)
         pdf = pdf * lights.pmf[kind][hit.row]
         out = jnp.where(hit.kind == SHAPE_KINDS.index(kind), pdf, out)
     return out
@@ -669,10 +788,13 @@ def environment(lights: LightSet, d):
     return out
 
 
-def environment_pdf(lights: LightSet, kind: str, d):
+def environment_pdf(lights: LightSet, kind: str, d, normal=None):
     """The density (per steradian, selection included) with which `sample(..., kind, ...)`
-    draws direction `d`, for `kind` in `environment_kinds` (0 outside every cone)."""
+    draws direction `d`, for `kind` in `environment_kinds` (0 outside every cone); `normal`
+    as given to `sample`."""
     if kind == "dome":
+        if normal is not None:
+            return jnp.maximum(_dot(d, normal), 0.0) / jnp.pi
         return jnp.full(d.shape[:-1], _INV_4PI, d.dtype)
     t = lights.tables.distant
     cos = jnp.einsum("...k,nk->...n", d, t.direction)

@@ -373,6 +373,11 @@ def test_environment_and_mesh_pdfs_reproduce_the_samples(every_light):
     dome = L.sample(lights, "dome", p, u)
     np.testing.assert_allclose(np.asarray(L.environment_pdf(lights, "dome", dome.wi)),
                                np.asarray(dome.pdf), rtol=1e-6)
+    normal = jnp.broadcast_to(jnp.asarray([0.6, 0.8, 0.0]), (n, 3))
+    cosine = L.sample(lights, "dome", p, u, normal)
+    assert float(jnp.min(jnp.sum(cosine.wi * normal, -1))) >= 0
+    np.testing.assert_allclose(np.asarray(L.environment_pdf(lights, "dome", cosine.wi, normal)),
+                               np.asarray(cosine.pdf), rtol=1e-5)
     sky = np.asarray(L.environment(lights, dome.wi))
     sun = np.asarray(L.environment(lights, L.sample(lights, "distant", p, u).wi))
     assert np.all(sun > sky)  # the sun's cone adds to the sky inside it
@@ -395,10 +400,22 @@ def test_mesh_light_pdf():
     assert float(L.mesh_pdf(lights, jnp.asarray(0), p[:1], point[:1])[0]) == 0.0
 
 
+def _clip_above_horizon(vertices):
+    """The part `y >= 0` of a convex polygon (Sutherland-Hodgman against one plane)."""
+    out = []
+    for a, b in zip(vertices, np.roll(vertices, -1, axis=0), strict=True):
+        if a[1] >= 0:
+            out.append(a)
+        if (a[1] >= 0) != (b[1] >= 0):
+            out.append(a + (b - a) * (a[1] / (a[1] - b[1])))
+    return np.array(out)
+
+
 def _polygon_irradiance(vertices, radiance):
     """Lambert's formula: irradiance at the origin (normal +Y) from a polygon of constant
-    radiance, `E = L/2 Σ Θ_i (n · (v_i × v_{i+1}) / |…|)`."""
-    v = vertices / np.linalg.norm(vertices, axis=1, keepdims=True)
+    radiance, `E = L/2 Σ Θ_i (n · (v_i × v_{i+1}) / |…|)`, over its part above the horizon."""
+    v = _clip_above_horizon(vertices)
+    v = v / np.linalg.norm(v, axis=1, keepdims=True)
     w = np.roll(v, -1, axis=0)
     c = np.cross(v, w)
     theta = np.arccos(np.clip(np.sum(v * w, axis=1), -1, 1))
@@ -426,22 +443,29 @@ def analytic_irradiance(scene) -> float:
     return _polygon_irradiance(corners, float(t.radiance[0, 0]))
 
 
-IRRADIANCE_CASES = [("sphere", 1), ("sphere", 8), ("rect", 1), ("rect", 4), ("disk", 1),
-                    ("disk", 3), ("distant", 1), ("distant", 15)]
+IRRADIANCE_CASES = [("sphere", 1), ("sphere", 8), ("rect", 1), ("rect", 4), ("rect", 10),
+                    ("disk", 1), ("disk", 3), ("distant", 1), ("distant", 15)]  # rect 4 dips
+# below the floor's horizon
 LUXTEST_SIZE, LUXTEST_SPP = 32, 64
 
 
-def floor_camera(camera):
-    """A pinhole camera at (2, 0.3, 2), below and beside the luxtest lights, looking at the
-    floor centre with a window of about 1 mm there."""
-    eye, target = np.array([2.0, 0.3, 2.0]), np.zeros(3)
+def look_at(camera, eye, target, *, zoom: float = 1.0):
+    """`camera` moved to `eye`, looking at `target` (world +Y up), its film window scaled by
+    `1 / zoom`."""
+    eye, target = np.asarray(eye, np.float64), np.asarray(target, np.float64)
     back = (eye - target) / np.linalg.norm(eye - target)
     right = np.cross([0.0, 1.0, 0.0], back)
     right /= np.linalg.norm(right)
     m = np.eye(4)
     m[:3, 0], m[:3, 1], m[:3, 2], m[:3, 3] = right, np.cross(back, right), back, eye
     return eqx.tree_at(lambda c: (c.to_world, c.aperture), camera,
-                       (jnp.asarray(m, jnp.float32), camera.aperture * 1e-4))
+                       (jnp.asarray(m, jnp.float32), camera.aperture / zoom))
+
+
+def floor_camera(camera):
+    """A pinhole camera at (2, 0.3, 2), below and beside the luxtest lights, looking at the
+    floor centre with a window of about 1 mm there."""
+    return look_at(camera, [2.0, 0.3, 2.0], [0.0, 0.0, 0.0], zoom=1e4)
 
 
 @pytest.mark.parametrize("name,frame", IRRADIANCE_CASES)

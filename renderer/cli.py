@@ -1,0 +1,101 @@
+"""The `brdf-scene` command: `render` and `info`; each command parses its arguments and calls
+`renderer.workflow`, which is importable on its own.
+
+```
+brdf-scene render scene.usda --mode direct --shadows --spp 64 --width 512 --height 512 \\
+    --time 24 --camera /cameras/main --seed 1 -o out.exr --aov depth --reference
+brdf-scene render scene.usda --mode opengl --shading gouraud -o gl.exr
+brdf-scene info scene.usda
+```
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from brdf import compilation_cache
+
+from .image import AOV_SHAPES, NonFiniteError
+from .opengl import SHADINGS, VIEWERS
+from .render import MODES, RenderOptions
+from .usd import StageError, load_stage
+from .workflow import describe, render_file
+
+app = typer.Typer(help="Render USD scenes with the workbench's JAX ray caster.",
+                  no_args_is_help=True)
+Opt = typer.Option
+_ERRORS = (StageError, NonFiniteError, ValueError, FileNotFoundError)
+
+
+@app.callback()
+def _main():
+    """Render USD scenes (JAX's compilation cache is kept on disk)."""
+    compilation_cache.enable()
+
+
+def _choice(value: str, allowed, option: str) -> str:
+    if value not in allowed:
+        raise typer.BadParameter(f"{value!r} is not one of {', '.join(allowed)}",
+                                 param_hint=option)
+    return value
+
+
+def _fail(exc: Exception):
+    typer.echo(f"error: {exc}", err=True)
+    raise typer.Exit(1)
+
+
+@app.command("render")
+def render_command(
+    scene: Annotated[Path, typer.Argument(help="USD stage (.usd, .usda, .usdc, .usdz)")],
+    output: Annotated[Path, Opt("-o", "--output", help="OpenEXR file to write")],
+    mode: Annotated[str, Opt(help=f"one of {', '.join(MODES)}")] = "direct",
+    shading: Annotated[str, Opt(help="opengl mode: flat, gouraud or phong")] = "phong",
+    shadows: Annotated[bool, Opt(help="direct mode: trace shadow rays")] = False,
+    spp: Annotated[int, Opt(help="samples per pixel")] = 16,
+    width: Annotated[int, Opt(help="image width in pixels")] = 256,
+    height: Annotated[int, Opt(help="image height in pixels")] = 256,
+    time: Annotated[float | None, Opt(help="USD time code to read the stage at")] = None,
+    camera: Annotated[str | None, Opt(help="prim path of the camera to use")] = None,
+    seed: Annotated[int, Opt(help="random seed")] = 0,
+    viewer: Annotated[str, Opt(help="opengl mode: local or infinite viewer")] = "local",
+    half_vector: Annotated[bool, Opt(help="opengl mode: Blinn-Phong half vector")] = False,
+    aov: Annotated[list[str] | None, Opt(help="AOV to add to the EXR: depth, normal, albedo "
+                                               "(repeatable)")] = None,
+    preview: Annotated[bool, Opt(help="write a PNG preview beside the EXR")] = True,
+    exposure: Annotated[float, Opt(help="PNG preview exposure, stops")] = 0.0,
+    reference: Annotated[bool, Opt(help="also render the scene with Mitsuba and compare")] = False,
+    progress: Annotated[bool, Opt(help="show a progress bar")] = True,
+):
+    """Render a USD stage to OpenEXR (and a PNG preview), printing a summary line."""
+    _choice(mode, tuple(MODES), "--mode")
+    _choice(shading, SHADINGS, "--shading")
+    _choice(viewer, VIEWERS, "--viewer")
+    aovs = tuple(_choice(a, tuple(AOV_SHAPES), "--aov") for a in (aov or ()))
+    try:
+        options = RenderOptions(mode=mode, width=width, height=height, spp=spp, seed=seed,
+                                shadows=shadows, shading=shading, viewer=viewer,
+                                half_vector=half_vector, progress=progress)
+        report = render_file(scene, options, output, time=time, camera=camera, aovs=aovs,
+                             preview=preview, exposure=exposure, reference=reference)
+    except _ERRORS as exc:
+        _fail(exc)
+    typer.echo("\n".join(report.lines))
+
+
+@app.command("info")
+def info_command(
+    scene: Annotated[Path, typer.Argument(help="USD stage")],
+    time: Annotated[float | None, Opt(help="USD time code to read the stage at")] = None,
+    camera: Annotated[str | None, Opt(help="prim path of the camera to use")] = None,
+):
+    """List what a stage loads into (geometry, lights, materials, camera) and what it could
+    not load."""
+    try:
+        loaded = load_stage(scene, time=time, camera=camera)
+    except _ERRORS as exc:
+        _fail(exc)
+    typer.echo(describe(loaded))

@@ -1,0 +1,127 @@
+"""What the `brdf-scene` commands do, as plain functions (the command line only parses).
+
+- `describe(load_result) -> str`: what a stage loaded into, and what it could not.
+- `render_file(path, options, output, ...) -> RenderReport`: load a stage, render it, write
+  the EXR (and the PNG preview), optionally render the Mitsuba reference of the same scene
+  and compare.
+
+```python
+from renderer.render import RenderOptions
+from renderer.workflow import render_file
+report = render_file("scene.usda", RenderOptions(mode="direct", shadows=True), "out.exr",
+                     reference=True)
+print("\\n".join(report.lines))
+```
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from pathlib import Path
+
+from . import image as image_mod
+from .metrics import rel_mse
+from .mitsuba_scene import render_reference
+from .render import RenderOptions, RenderResult, render
+from .usd import LoadResult, load_stage
+
+REFERENCE_INTEGRATOR = {"direct": "direct", "opengl": "direct"}
+"""The Mitsuba integrator that `--reference` uses for each mode (`opengl` is compared with the
+physically based `direct`: the difference is what the lighting model costs)."""
+
+
+def describe(loaded: LoadResult) -> str:
+    """A readable account of a loaded stage: geometry, lights (with prim paths), materials
+    (with where they came from), the camera, and every warning (what was not supported)."""
+    scene = loaded.scene
+    info = scene.info
+    lines = [
+        f"stage: {info.path}" + (f" at time {info.time:g}" if info.time is not None else ""),
+        f"  up axis {info.up_axis}, {info.meters_per_unit:g} m per unit",
+        f"geometry: {scene.geometry.num_triangles} triangles from {len(scene.prim_names)} prims",
+        f"camera: {info.camera_path or 'default framing camera'}",
+        f"lights: {', '.join(f'{scene.lights.count(k)} {k}' for k in scene.light_types) or 'none'}",
+    ]
+    for kind in scene.light_types:
+        for path in dict.fromkeys(scene.light_names.get(kind, ())):
+            lines.append(f"  {kind}: {path}")
+    lines.append(f"materials: {len(scene.materials)}")
+    for record in scene.materials:
+        truth = ", Mitsuba ground truth" if record.mitsuba is not None else ""
+        emits = ", emissive" if record.emissive else ""
+        lines.append(f"  {record.name}: {record.source} -> {_model_name(record.model)}"
+                     f"{truth}{emits}")
+    lines.append(f"not supported: {len(loaded.warnings) or 'nothing'}")
+    lines.extend(f"  {w}" for w in loaded.warnings)
+    return "\n".join(lines)
+
+
+def _model_name(model) -> str:
+    lobes = getattr(model, "lobes", None)
+    return " + ".join(type(m).__name__ for m in lobes) if lobes else type(model).__name__
+
+
+@dataclasses.dataclass(frozen=True)
+class RenderReport:
+    """What `render_file` did: the render, the files written and the lines to print (the
+    summary line first, then warnings and the reference comparison)."""
+
+    result: RenderResult
+    files: tuple[Path, ...]
+    lines: tuple[str, ...]
+
+
+def render_file(
+    path: str | os.PathLike,
+    options: RenderOptions,
+    output: str | os.PathLike,
+    *,
+    time: float | None = None,
+    camera: str | None = None,
+    aovs: tuple[str, ...] = (),
+    preview: bool = True,
+    exposure: float = 0.0,
+    reference: bool = False,
+) -> RenderReport:
+    """Load `path`, render it with `options` and write `output` (OpenEXR).
+
+    **Arguments:**
+
+    - `path`: the USD stage; `time`, `camera`: as for `renderer.usd.load_stage`.
+    - `options`: the `RenderOptions`.
+    - `output`: the `.exr` to write; with `preview`, a `.png` beside it (same stem, at
+      `exposure` stops).
+    - `aovs`: AOVs to add to the EXR (`depth`, `normal`, `albedo`).
+    - `reference`: also render the scene with Mitsuba (`REFERENCE_INTEGRATOR`, same size and
+      spp, seed `options.seed`), write it as `<stem>.mitsuba.exr` and report the relative
+      MSE of the render against it.
+
+    **Returns:** a `RenderReport`. Nothing is written when the render has non-finite values
+    (`renderer.image.NonFiniteError`); dropped non-finite samples are reported.
+    """
+    loaded = load_stage(path, time=time, camera=camera)
+    scene = loaded.scene
+    result = render(scene, options)
+    output = Path(output)
+    attributes = {"scene": str(path), "mode": options.mode, "spp": str(options.spp),
+                  "seed": str(options.seed)}
+    image_mod.write_exr(output, result.image, {a: result.aovs[a] for a in aovs}, attributes)
+    files = [output]
+    if preview:
+        png = output.with_suffix(".png")
+        image_mod.write_png(png, result.image, exposure)
+        files.append(png)
+    lines = [result.summary(scene)]
+    lines.extend(f"warning: {w}" for w in loaded.warnings)
+    if reference:
+        ref = render_reference(scene, options.width, options.height, options.spp,
+                               integrator=REFERENCE_INTEGRATOR[options.mode], seed=options.seed)
+        ref_path = output.with_name(f"{output.stem}.mitsuba.exr")
+        image_mod.write_exr(ref_path, ref.image, None, {**attributes, "renderer": "mitsuba"})
+        files.append(ref_path)
+        lines.extend(f"reference warning: {w}" for w in ref.warnings)
+        lines.append(f"Mitsuba {REFERENCE_INTEGRATOR[options.mode]}: {ref.render_s:.2f} s; "
+                     f"relative MSE of the render against it: {rel_mse(result.image, ref.image):.3g}")
+    lines.append("wrote " + ", ".join(str(f) for f in files))
+    return RenderReport(result, tuple(files), tuple(lines))
