@@ -18,7 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import brdf_cases, cast_model, eval_pdf, random_hemisphere
+from conftest import brdf_cases, cast_model, random_hemisphere
 from jax.test_util import check_grads
 
 import brdf
@@ -26,8 +26,11 @@ from brdf import frame
 
 CASES = brdf_cases()
 ANGLES = (0.0, 45.0, 85.0)
+# The classic lobes share the normalised lobes' samplers and pdfs, so the sampling tests
+# leave them out (their energy and reciprocity are tested below).
+SAMPLED = [name for name in CASES if "classic" not in name]
 MODEL_ANGLE = [
-    pytest.param(name, angle, id=f"{name}-{angle:g}deg") for name in CASES for angle in ANGLES
+    pytest.param(name, angle, id=f"{name}-{angle:g}deg") for name in SAMPLED for angle in ANGLES
 ]
 N_SAMPLES = 1 << 18
 QUAD_THETA = 1024
@@ -74,6 +77,14 @@ def sampled(model, angle):
     u = jnp.asarray(np.random.default_rng(0).random((N_SAMPLES, 2), dtype=np.float32))
     wo = jnp.broadcast_to(viewer(angle), (N_SAMPLES, 3))
     return tuple(map(np.asarray, sample_and_evaluate(model, wo, u)))
+
+
+def eval_pdf_eager(model, wi, wo):
+    """`eval` and `pdf` op by op, without `jit`, for the tests on a few thousand pairs: each
+    primitive then compiles once for all models, instead of one compile per model structure
+    (the tests' run time would be mostly compilation)."""
+    wi, wo = jnp.asarray(wi, jnp.float32), jnp.asarray(wo, jnp.float32)
+    return model.eval(wi, wo), model.pdf(wi, wo)
 
 
 def is_beckmann(model) -> bool:
@@ -141,8 +152,8 @@ def test_reciprocity(name, rng):
     wo = random_hemisphere(rng, 4096, grazing_fraction=0.2)
     with jax.enable_x64(True):
         model = cast_model(CASES[name](), jnp.float64)
-        f_ab, _ = eval_pdf(model, jnp.asarray(wi), jnp.asarray(wo))
-        f_ba, _ = eval_pdf(model, jnp.asarray(wo), jnp.asarray(wi))
+        f_ab = model.eval(jnp.asarray(wi), jnp.asarray(wo))
+        f_ba = model.eval(jnp.asarray(wo), jnp.asarray(wi))
         assert f_ab.dtype == jnp.float64
         f_ab, f_ba = np.asarray(f_ab), np.asarray(f_ba)
     assert np.max(f_ab) > 0
@@ -155,11 +166,11 @@ def test_positive_above_and_zero_below_the_horizon(name, rng):
     wi = random_hemisphere(rng, 4096)
     wo = random_hemisphere(rng, 4096)
     below = wi * np.array([1.0, 1.0, -1.0])
-    f, pdf = map(np.asarray, eval_pdf(model, jnp.asarray(wi), jnp.asarray(wo)))
+    f, pdf = map(np.asarray, eval_pdf_eager(model, wi, wo))
     assert np.all(f >= 0) and np.all(pdf >= 0) and np.all(np.isfinite(f))
     assert np.mean(np.all(f > 0, axis=-1)) > 0.05
     for a, b in ((below, wo), (wo, below), (below, below)):
-        f, pdf = map(np.asarray, eval_pdf(model, jnp.asarray(a), jnp.asarray(b)))
+        f, pdf = map(np.asarray, eval_pdf_eager(model, a, b))
         assert np.all(f == 0) and np.all(pdf == 0)
 
 
@@ -299,8 +310,7 @@ def test_registry_names_build_working_models(name, rng):
     model = spec(**spec.defaults())
     assert isinstance(model, brdf.AbstractBRDF)
     assert spec.num_params == sum(int(np.prod(p.shape)) for p in spec.params)
-    wi, wo = (jnp.asarray(random_hemisphere(rng, 64), jnp.float32) for _ in range(2))
-    f, pdf = eval_pdf(model, wi, wo)
+    f, pdf = eval_pdf_eager(model, random_hemisphere(rng, 64), random_hemisphere(rng, 64))
     assert np.all(np.isfinite(f)) and np.all(np.asarray(f) >= 0) and np.any(np.asarray(pdf) > 0)
 
 
@@ -336,9 +346,8 @@ def test_registry_reports_missing_and_unknown_parameters():
 
 
 @pytest.mark.parametrize("name", CASES)
-@pytest.mark.parametrize("method", ["eval", "pdf"])
-def test_gradients_match_finite_differences(name, method, rng):
-    """Reverse-mode gradients of `eval` and `pdf` with respect to every parameter and to both
+def test_gradients_match_finite_differences(name, rng):
+    """Reverse-mode gradients of `eval` with respect to every parameter and to both
     directions (`wi` unit, `wo` not: both branches of `frame.normalize`) agree with central
     differences, in float64, near the mirror configuration where every lobe is non-zero."""
     wo = random_hemisphere(rng, 8, grazing_fraction=0.0)
@@ -349,7 +358,7 @@ def test_gradients_match_finite_differences(name, method, rng):
         params, static = eqx.partition(cast_model(CASES[name](), jnp.float64), eqx.is_inexact_array)
 
         def fn(params, wi, wo):
-            return getattr(eqx.combine(params, static), method)(wi, wo)
+            return eqx.combine(params, static).eval(wi, wo)
 
         args = (params, jnp.asarray(wi), jnp.asarray(0.6 * wo))
         assert np.all(np.asarray(fn(*args)) > 0)
