@@ -17,6 +17,7 @@ import pytest
 from conftest import brdf_cases, eval_pdf, random_hemisphere, sample
 
 import brdf
+from brdf import demo
 from brdf.mitsuba_interop import PLUGIN_NAME, eval_bsdf, load_bsdf, native_dict, to_mitsuba, wrap
 from brdf.mitsuba_runtime import mitsuba
 
@@ -285,3 +286,28 @@ def test_wrapped_sample_matches_our_sample():
     np.testing.assert_allclose(np.array(bs.pdf), pdf, rtol=1e-6)
     np.testing.assert_allclose(np.array(weight).T, w, rtol=1e-6, atol=1e-30)
     assert (np.array(bs.pdf) > 0).mean() > 0.9
+
+
+# --------------------------------------------------------------------------------------
+# The demo (the main job for now): its table and its exit status
+# --------------------------------------------------------------------------------------
+
+
+def test_demo_prints_the_table_and_exits_zero(capsys):
+    assert demo.main([]) == 0
+    out = capsys.readouterr().out
+    assert f"all {len(demo.cases())} models agree with Mitsuba" in out
+    for name in ("diffuse", "roughconductor ggx aniso Au", "roughconductor beckmann iso Al"):
+        assert name in out
+    assert len(demo.gonio_grid()[0]) >= 100_000
+
+
+def test_demo_exits_nonzero_on_disagreement(monkeypatch, capsys):
+    model, plugin = diffuse_case()
+    wrong = brdf.Lambertian(np.asarray(model.albedo) * (1 + 3e-4))
+    monkeypatch.setattr(demo, "cases", lambda: [("diffuse", model, plugin), ("off", wrong, plugin)])
+    monkeypatch.setattr(demo, "N_COS", 4)
+    monkeypatch.setattr(demo, "N_PHI", 4)
+    assert demo.main([]) == 1
+    out = capsys.readouterr().out
+    assert "DISAGREEMENT beyond 0.0001: off" in out
