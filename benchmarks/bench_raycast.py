@@ -8,15 +8,25 @@ temporary `.usdc`, the time to load the stage (`renderer.usd.load_stage`), build
 compiling run), in rays per second, with the process's peak resident memory after each
 scene.
 
-`benchmark_sections` collects the sections; further figures of the renderer (the `direct`
-mode against Mitsuba's `direct` integrator) belong there as sections of their own.
+Section `direct_mode`: the Cornell box rendered by `renderer.render` in mode `direct` with
+shadow rays and by Mitsuba's `direct` integrator (`renderer.mitsuba_scene.render_reference`)
+at `--size` x `--size` and `--direct-spp` samples per pixel: seconds of each (ours after
+compilation, whose seconds are reported apart; Mitsuba after a warm-up render that compiles
+its kernels), the ratio ours / Mitsuba, and the relative MSE between the two images. Twice:
+`cornell_box` as loaded (UsdPreviewSurface Lambertian + GGX, which Mitsuba runs as our model
+wrapped in a Python BSDF, in Dr.Jit's evaluated mode) and `cornell_box_diffuse` with the
+Lambertian lobes only (Mitsuba's native `diffuse`, its fast path).
 
-Run: `.venv/bin/python benchmarks/bench_raycast.py [--size 512] [--million 1000000]`
+`benchmark_sections` collects the sections.
+
+Run: `.venv/bin/python benchmarks/bench_raycast.py [--size 512] [--million 1000000]
+[--direct-spp 16]`
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import os
@@ -29,8 +39,12 @@ from pathlib import Path
 import jax
 import numpy as np
 
+from brdf import Lambertian
 from renderer import bvh
 from renderer.camera import generate_rays
+from renderer.metrics import rel_mse
+from renderer.mitsuba_scene import render_reference
+from renderer.render import RenderOptions, render
 from renderer.usd import load_stage
 
 CORNELL = (
@@ -115,6 +129,36 @@ def primary_rays(path: Path, size: int, repeats: int = 3) -> dict:
     }
 
 
+def diffuse_only(scene):
+    """`scene` with each material reduced to its Lambertian lobe (Mitsuba's `diffuse`)."""
+    def lobe(model):
+        return next(m for m in getattr(model, "lobes", (model,)) if isinstance(m, Lambertian))
+
+    materials = tuple(dataclasses.replace(m, model=lobe(m.model), mitsuba=None)
+                      for m in scene.materials)
+    return dataclasses.replace(scene, materials=materials)
+
+
+def direct_against_mitsuba(scene, size: int, spp: int) -> dict:
+    """Mode `direct` with shadows against Mitsuba's `direct` integrator (module docstring)."""
+    options = RenderOptions(mode="direct", shadows=True, width=size, height=size, spp=spp)
+    ours = render(scene, options)
+    render_reference(scene, size, size, 1, seed=1)  # compiles Mitsuba's kernels
+    mitsuba = render_reference(scene, size, size, spp)
+    samples = size * size * spp
+    return {
+        "spp": spp,
+        "ours_compile_s": round(ours.compile_s, 3),
+        "ours_render_s": round(ours.render_s, 3),
+        "ours_samples_per_s": round(samples / ours.render_s),
+        "mitsuba_render_s": round(mitsuba.render_s, 3),
+        "mitsuba_samples_per_s": round(samples / mitsuba.render_s),
+        "time_ratio_ours_over_mitsuba": round(ours.render_s / mitsuba.render_s, 3),
+        "rel_mse_ours_vs_mitsuba": float(f"{rel_mse(ours.image, mitsuba.image):.4g}"),
+        "mitsuba_warnings": list(mitsuba.warnings),
+    }
+
+
 def benchmark_sections(args) -> dict:
     """Every section of this benchmark, by name (add new sections here)."""
     scenes = {}
@@ -124,13 +168,23 @@ def benchmark_sections(args) -> dict:
         path = Path(tmp) / "terrain.usdc"
         write_terrain(path, args.million)
         scenes["million_triangles"] = primary_rays(path, args.size)
-    return {"primary_rays": {"size": [args.size, args.size], "spp": 1, **scenes}}
+    sections = {"primary_rays": {"size": [args.size, args.size], "spp": 1, **scenes}}
+    if CORNELL.exists():
+        cornell = load_stage(CORNELL).scene
+        sections["direct_mode"] = {
+            "size": [args.size, args.size],
+            "cornell_box": direct_against_mitsuba(cornell, args.size, args.direct_spp),
+            "cornell_box_diffuse": direct_against_mitsuba(diffuse_only(cornell), args.size,
+                                                          args.direct_spp),
+        }
+    return sections
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--size", type=int, default=512, help="image width and height")
     parser.add_argument("--million", type=int, default=1_000_000, help="terrain triangles")
+    parser.add_argument("--direct-spp", type=int, default=16, help="spp of the direct section")
     args = parser.parse_args()
     report = {
         "benchmark": "raycast",

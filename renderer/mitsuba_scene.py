@@ -172,16 +172,18 @@ def _lights(mi, scene: Scene, warn) -> dict:
 
 def _point(mi, t, i, path, warn):
     position = np.asarray(t.position[i], np.float64)
-    if _shaping_is_trivial(t.shaping, i):
-        return {"type": "point", "position": position.tolist(), "intensity": _rgb(t.intensity[i])}
-    cone = math.degrees(float(t.shaping.cone_angle[i]))
-    softness = float(t.shaping.cone_softness[i])
+    cone = float(t.shaping.cone_angle[i])
     if float(t.shaping.focus[i]) != 0.0:
-        warn(f"shaping focus of {path} is not representable (Mitsuba spot); dropped")
+        warn(f"shaping focus of {path} is not representable in Mitsuba; dropped")
+    if cone >= math.pi:
+        return {"type": "point", "position": position.tolist(), "intensity": _rgb(t.intensity[i])}
+    softness = float(t.shaping.cone_softness[i])
     if softness > 0:
         warn(f"cone softness of {path}: Mitsuba's spot falloff is linear, UsdLux's a smoothstep")
-    return {"type": "spot", "intensity": _rgb(t.intensity[i]), "cutoff_angle": cone,
-            "beam_width": cone * (1.0 - softness), "to_world": _look_at(mi, position, t.axis[i])}
+    degrees = math.degrees(cone)
+    return {"type": "spot", "intensity": _rgb(t.intensity[i]), "cutoff_angle": degrees,
+            "beam_width": degrees * (1.0 - softness), "to_world": _look_at(mi, position,
+                                                                           t.axis[i])}
 
 
 def _shape_light(mi, kind, t, i):
