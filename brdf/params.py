@@ -53,6 +53,8 @@ class Constraint:
         if not is_concrete(value):
             return
         v = np.asarray(value)
+        if not np.issubdtype(v.dtype, np.floating):
+            v = v.astype(np.float64)
         # Bounds rounded to the value's precision, so that float32(1e-4) meets a bound of 1e-4.
         lo, hi = np.asarray(self.lo, v.dtype), np.asarray(self.hi, v.dtype)
         bad = ~np.isfinite(v) | (v < lo) | (v > hi)

@@ -298,6 +298,23 @@ def test_invalid_parameter_raises_naming_it(case):
         build()
 
 
+@pytest.mark.parametrize(
+    "build",
+    [
+        lambda: brdf.GGX(np.float32(1e-4), np.float32(4.0)),
+        lambda: brdf.Beckmann(1e-4),
+        lambda: brdf.Phong(WHITE, np.float32(1e-3)),
+        lambda: brdf.BlinnPhong(np.zeros(3, np.float32), 1e6),
+        lambda: brdf.Conductor(np.full(3, 1e-3, np.float32), np.full(3, 50.0, np.float32)),
+    ],
+    ids=["alpha", "alpha-float64-input", "exponent-low", "exponent-high", "ior"],
+)
+def test_documented_bounds_are_valid_in_float32(build):
+    """A value at a documented bound, rounded to float32, is accepted (e.g. float32(1e-4) is
+    just below 1e-4)."""
+    build()
+
+
 def test_sum_needs_two_lobes():
     with pytest.raises(ValueError, match="at least two lobes"):
         brdf.Sum(brdf.Lambertian(WHITE))
