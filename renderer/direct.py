@@ -17,9 +17,10 @@ cosine-weighted about the shading normal), and
 
 with `f` the material's `brdf` model evaluated in the local shading frame
 (`renderer.surface`), `cos θi` on the shading normal, and `V = 1` without shadows, or the
-visibility of the segment to the light with `shadows` (`renderer.bvh.occluded` against the
-triangles and `renderer.lights.occluded` against the emitter shapes, every light type's shadow
-rays in one traversal). This is unbiased for every light type; it converges to what Mitsuba's
+visibility of the segment to the light with `shadows` (`shadow_rays`: from the spawned origin
+to the sampled point; `renderer.bvh.occluded` against the triangles and
+`renderer.lights.occluded` against the emitter shapes, every light type's shadow rays in one
+traversal). This is unbiased for every light type; it converges to what Mitsuba's
 `direct` integrator computes (which adds BSDF sampling with MIS: same expectation, other noise).
 
 **Albedo AOV**: a one-sample estimate of the directional albedo `∫ f cos θi dωi` at the view
@@ -70,15 +71,32 @@ def estimate_direct(
     contrib = f * jnp.maximum(wi_local[:, 2], 0.0)[:, None] * weight
     active = every.hit & jnp.any(contrib > 0, axis=-1)
     if shadows:
-        distance = jnp.concatenate([s.distance for s in samples])
-        origins = every.spawn(wi)
-        tmax = jnp.where(active, distance * (1.0 - SHADOW_EPSILON), 0.0)
-        blocked = bvh_mod.occluded(tree, origins, wi, tmax) | lights_mod.occluded(
-            lights, origins, wi, tmax
+        origins, directions, tmax = shadow_rays(every, wi, jnp.concatenate(
+            [s.distance for s in samples]))
+        tmax = jnp.where(active, tmax, 0.0)
+        blocked = bvh_mod.occluded(tree, origins, directions, tmax) | lights_mod.occluded(
+            lights, origins, directions, tmax
         )
         active = active & ~blocked
     contrib = jnp.where(active[:, None], contrib, 0.0)
     return contrib.reshape(len(kinds), n, 3).sum(axis=0)
+
+
+def shadow_rays(surf: Surface, wi, distance):
+    """`(origins, unit directions, tmax)` of the shadow rays from `surf` towards light samples
+    `(wi, distance)`: from the spawned origin (`Surface.spawn`) to the sampled point itself,
+    `tmax = (1 - SHADOW_EPSILON)` of the way (Mitsuba's `spawn_ray_to`), so that moving the
+    origin off the surface does not move the segment's end, which matters where the segment
+    grazes the emitter; along `wi` to infinity for distant and dome lights."""
+    origins = surf.spawn(wi)
+    finite = jnp.isfinite(distance)
+    target = surf.p + jnp.where(finite, distance, 0.0)[:, None] * wi
+    to_target = target - origins
+    length = jnp.sqrt(jnp.sum(to_target * to_target, axis=-1))
+    safe = jnp.where(finite & (length > 0), length, 1.0)
+    directions = jnp.where(finite[:, None], to_target / safe[:, None], wi)
+    tmax = jnp.where(finite, length * (1.0 - SHADOW_EPSILON), jnp.inf)
+    return origins, directions, tmax
 
 
 def _tiled(surf: Surface, k: int) -> Surface:

@@ -340,6 +340,14 @@ def every_light():
     return scene, L.LightSet.from_scene(scene)
 
 
+@eqx.filter_jit
+def _sample_and_hit(lights, kind, p, u):
+    """A light sample, the emitter hit along it, what that hit emits and its `hit_pdf`."""
+    s = L.sample(lights, kind, p, u)
+    hit = L.intersect(lights, p, s.wi, 1e-4, s.distance * (1 + 1e-3))
+    return s, hit, L.emitted(lights, hit, s.wi), L.hit_pdf(lights, hit, p)
+
+
 @pytest.mark.parametrize("kind", ["sphere", "rect", "disk", "cylinder"])
 def test_emitter_hits_reproduce_the_light_samples(every_light, kind):
     """A ray along a light sample hits that emitter at the sample's distance, sees the
@@ -348,10 +356,9 @@ def test_emitter_hits_reproduce_the_light_samples(every_light, kind):
     n = 4096
     p = jnp.broadcast_to(jnp.asarray([0.1, 0.05, 0.2]), (n, 3))
     u = jax.random.uniform(jax.random.PRNGKey(3), (n, 3))
-    s = L.sample(lights, kind, p, u)
+    s, hit, emitted, pdf = _sample_and_hit(lights, kind, p, u)
     lit = np.asarray(s.pdf > 0)
     assert lit.mean() > 0.3
-    hit = L.intersect(lights, p, s.wi, 1e-4, s.distance * (1 + 1e-3))
     code = L.SHAPE_KINDS.index(kind)
     first = np.asarray(hit.kind) == code
     assert first[lit].mean() > 0.95  # another emitter in front only rarely
@@ -359,10 +366,9 @@ def test_emitter_hits_reproduce_the_light_samples(every_light, kind):
     facing = np.abs(np.asarray(jnp.sum(hit.normal * s.wi, -1))) > 0.1
     keep = lit & first & facing & (np.abs(np.asarray(hit.t - s.distance)) < 1e-3)
     assert keep.mean() > 0.25
-    np.testing.assert_allclose(np.asarray(L.emitted(lights, hit, s.wi))[keep],
-                               np.asarray(s.radiance)[keep], rtol=1e-4)
-    np.testing.assert_allclose(np.asarray(L.hit_pdf(lights, hit, p))[keep],
-                               np.asarray(s.pdf)[keep], rtol=2e-3)
+    np.testing.assert_allclose(np.asarray(emitted)[keep], np.asarray(s.radiance)[keep],
+                               rtol=1e-4)
+    np.testing.assert_allclose(np.asarray(pdf)[keep], np.asarray(s.pdf)[keep], rtol=2e-3)
 
 
 def test_environment_and_mesh_pdfs_reproduce_the_samples(every_light):
@@ -472,7 +478,8 @@ def floor_camera(camera):
 def test_floor_centre_irradiance_matches_the_analytic_value(name, frame):
     """`direct` mode with shadows, through a pinhole camera whose whole image is 1 mm of the
     Lambertian floor at its centre: the radiance there is `ρ E / π` (`ρ` from the albedo
-    AOV, exact for a Lambertian)."""
+    AOV, exact for a Lambertian). The issue asks for 1 %; 0.3 % is asserted (the estimate's
+    noise is below 0.1 %), which also catches shadow rays that clip their own emitter."""
     scene = load_stage(shared_file(f"usd/luxtest-{name}.usda"), time=frame).scene
     scene = dataclasses.replace(scene, camera=floor_camera(scene.camera))
     options = RenderOptions(mode="direct", shadows=True, width=LUXTEST_SIZE,
@@ -483,7 +490,7 @@ def test_floor_centre_irradiance_matches_the_analytic_value(name, frame):
     assert albedo > 0.1
     measured = math.pi * float(result.image[..., 0].mean()) / albedo
     expected = analytic_irradiance(scene)
-    assert measured == pytest.approx(expected, rel=0.01), (name, frame, measured, expected)
+    assert measured == pytest.approx(expected, rel=3e-3), (name, frame, measured, expected)
 
 
 # ---------------------------------------------------------------------------------------

@@ -1,6 +1,6 @@
 """`direct` mode with shadows against Mitsuba's `direct` integrator on the same scenes
 (`renderer.mitsuba_scene`): the Cornell box, the luxtest stages at several frames, every
-UsdLux light type, a spot light and a textured dome.
+UsdLux light type (a spot light among them) and a textured dome.
 
 **Criterion.** Each side renders twice with different seeds, `a`, `a'` (ours) and `b`, `b'`
 (Mitsuba, four times our samples per pixel). With `ā`, `b̄` the means of the two renders,
@@ -25,6 +25,7 @@ from brdf import Lambertian
 from renderer.metrics import rel_mse
 from renderer.mitsuba_scene import load_scene, render_reference
 from renderer.render import RenderOptions, render
+from renderer.scene import PointLights, Shaping
 from renderer.usd import load_stage
 
 pytestmark = pytest.mark.mitsuba
@@ -73,7 +74,7 @@ LUXTEST = [
     ("sphere", 1), ("sphere", 4), ("sphere", 8), ("sphere", 16),  # rotated, radius, temperature
     ("rect", 1), ("rect", 4), ("rect", 10), ("rect", 13),  # rotated, width, normalized
     ("disk", 1), ("disk", 7), ("disk", 17),  # radius, temperature
-    ("distant", 1), ("distant", 4), ("distant", 15), ("distant", 33),  # tilt, angle, temperature
+    ("distant", 1), ("distant", 4), ("distant", 15), ("distant", 31),  # tilt, angle, 2000 K
 ]
 
 
@@ -83,27 +84,29 @@ def test_luxtest(name, frame):
     assert_agrees(agreement(scene, 64), f"luxtest-{name} frame {frame}")
 
 
+def with_spot(scene):
+    """`scene` plus a point light with a hard 35° cone pointing down at (-1, 0, 1): Mitsuba's
+    `spot` with `beam_width = cutoff_angle`, an exact mapping."""
+    shaping = Shaping(np.array([np.radians(35.0)]), np.zeros(1), np.zeros(1), np.zeros((1, 3)))
+    spot = PointLights(position=np.array([[-1.0, 2.5, 1.0]]), axis=np.array([[0.0, -1.0, 0.0]]),
+                       intensity=np.array([[4.0, 3.0, 2.0]]), diffuse=np.ones(1),
+                       specular=np.ones(1), to_world=np.eye(4)[None], shaping=shaping)
+    lights = eqx.tree_at(lambda lt: lt.point, scene.lights, spot)
+    names = {**scene.light_names, "point": ("/test/Spot",)}
+    return dataclasses.replace(scene, lights=lights, light_names=names)
+
+
 def test_every_light_type():
-    """Sphere, rect, disk, cylinder, distant and dome lights at once (diffuse materials),
-    seen by a camera that looks down on the floor and the spheres with every emitter out of
-    view (the box filter's coverage of the thin, bright cylinder's edges would otherwise be
-    most of the noise, on both sides)."""
-    scene = lambertian(load_stage(ROOT / "scenes" / "light-types.usda").scene)
-    assert {"sphere", "rect", "disk", "cylinder", "distant", "dome"} <= set(scene.light_types)
+    """Point (a spot), sphere, rect, disk, cylinder, distant and dome lights at once (diffuse
+    materials), seen by a camera that looks down on the floor and the spheres with every
+    emitter out of view (the box filter's coverage of the thin, bright cylinder's edges would
+    otherwise be most of the noise, on both sides)."""
+    scene = with_spot(lambertian(load_stage(ROOT / "scenes" / "light-types.usda").scene))
+    assert set(scene.light_types) >= {"point", "sphere", "rect", "disk", "cylinder", "distant",
+                                      "dome"}
     scene = dataclasses.replace(scene, camera=look_at(scene.camera, [0, 1.2, 3.5], [0, 0, 0]))
-    assert_agrees(agreement(scene, 128), "light-types")
-
-
-def test_spot_light_without_softness_is_exact():
-    """A point light with a hard cone is Mitsuba's `spot` with `beam_width = cutoff_angle`."""
-    scene = lambertian(load_stage(ROOT / "scenes" / "shading-demo.usda").scene)
-    point = scene.lights.point
-    hard = eqx.tree_at(lambda p: p.shaping.cone_softness, point,
-                       jnp.zeros_like(point.shaping.cone_softness))
-    scene = dataclasses.replace(scene, lights=eqx.tree_at(lambda lt: lt.point, scene.lights, hard))
-    assert float(scene.lights.point.shaping.cone_angle[0]) < np.pi / 2
     assert load_scene(scene, SIZE, SIZE).warnings == ()
-    assert_agrees(agreement(scene, 64), "spot")
+    assert_agrees(agreement(scene, 128), "light-types")
 
 
 def test_textured_dome_uses_the_same_latlong_mapping():
