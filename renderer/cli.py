@@ -5,6 +5,8 @@
 brdf-scene render scene.usda --mode direct --shadows --spp 64 --width 512 --height 512 \\
     --time 24 --camera /cameras/main --seed 1 -o out.exr --aov depth --reference
 brdf-scene render scene.usda --mode opengl --shading gouraud -o gl.exr
+brdf-scene render scene.usda --mode path --max-depth 8 --spp 256 -o gi.exr --reference
+brdf-scene render scene.usda --mode radiosity --patch-size 0.5 -o radiosity.exr
 brdf-scene info scene.usda
 ```
 """
@@ -53,8 +55,15 @@ def render_command(
     scene: Annotated[Path, typer.Argument(help="USD stage (.usd, .usda, .usdc, .usdz)")],
     output: Annotated[Path, Opt("-o", "--output", help="OpenEXR file to write")],
     mode: Annotated[str, Opt(help=f"one of {', '.join(MODES)}")] = "direct",
-    shading: Annotated[str, Opt(help="opengl mode: flat, gouraud or phong")] = "phong",
+    shading: Annotated[str, Opt(help="opengl mode: flat, gouraud or phong; radiosity mode: "
+                                     "gouraud, else flat")] = "phong",
     shadows: Annotated[bool, Opt(help="direct mode: trace shadow rays")] = False,
+    max_depth: Annotated[int, Opt(help="path and radiosity modes: longest light path "
+                                       "(-1 unbounded, 2 direct light)")] = -1,
+    rr_depth: Annotated[int, Opt(help="path mode: depth where Russian roulette starts")] = 5,
+    hide_emitters: Annotated[bool, Opt(help="path mode: camera rays do not see emitters")] = False,
+    patch_size: Annotated[float | None, Opt(help="radiosity mode: longest patch edge, "
+                                                 "metres")] = None,
     spp: Annotated[int, Opt(help="samples per pixel")] = 16,
     width: Annotated[int, Opt(help="image width in pixels")] = 256,
     height: Annotated[int, Opt(help="image height in pixels")] = 256,
@@ -78,7 +87,9 @@ def render_command(
     try:
         options = RenderOptions(mode=mode, width=width, height=height, spp=spp, seed=seed,
                                 shadows=shadows, shading=shading, viewer=viewer,
-                                half_vector=half_vector, progress=progress)
+                                half_vector=half_vector, max_depth=max_depth,
+                                rr_depth=rr_depth, hide_emitters=hide_emitters,
+                                patch_size=patch_size, progress=progress)
         report = render_file(scene, options, output, time=time, camera=camera, aovs=aovs,
                              preview=preview, exposure=exposure, reference=reference)
     except _ERRORS as exc:

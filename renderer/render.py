@@ -9,9 +9,9 @@ result.image            # (256, 256, 3) float32 linear RGB radiance
 result.aovs["depth"]    # (256, 256) camera-space depth in metres (0 where nothing is hit)
 ```
 
-**Modes** (`MODES`): `opengl` (`renderer.opengl`) and `direct` (`renderer.direct`); a mode is
-a function `(scene, options, tree, stage) -> AbstractIntegrator` in `MODES`, so further modes
-(`path`) register there.
+**Modes** (`MODES`): `opengl` (`renderer.opengl`), `direct` (`renderer.direct`), `path`
+(`renderer.path`) and `radiosity` (`renderer.radiosity`); a mode is a function
+`(scene, options, tree, stage) -> AbstractIntegrator` in `MODES`.
 
 **Chunks.** The image's `width × height × spp` camera samples are processed in chunks of at
 most `chunk_samples` samples: all rows and as many samples per pixel as fit (a divisor of
@@ -21,7 +21,10 @@ scene structure, image size and options; compiled kernels are kept for the proce
 persistent cache keeps them across processes when enabled (`brdf.compilation_cache`). A band
 is rendered through a camera whose film window is that band of the full window (exactly the
 same rays). A `tqdm` bar counts chunks. The image is the mean of the samples (a box filter of
-one pixel, as Mitsuba's `box` reconstruction filter).
+one pixel, as Mitsuba's `box` reconstruction filter). Chunks run pass by pass (every band of
+pass `k` before pass `k + 1`), so that after each pass the sums hold a complete image: a
+render interrupted (`KeyboardInterrupt`) after at least one pass returns the running mean of
+the passes done (`RenderResult.spp` says how many samples per pixel that is).
 
 **Determinism.** Chunk `(band b, pass k)` uses the key `fold_in(fold_in(PRNGKey(seed), b), k)`,
 so an image depends only on the scene, the options and the seed.
@@ -54,6 +57,8 @@ from .direct import DirectIntegrator
 from .integrator import AbstractIntegrator, Rays
 from .opengl import SHADINGS, VIEWERS, OpenGLIntegrator, camera_axes
 from .opengl_mapping import gl_lights, gl_materials
+from .path import RR_DEPTH, PathIntegrator
+from .radiosity import DEFAULT_SAMPLES, RadiosityIntegrator, solve_scene
 from .scene import Camera, Scene
 
 CHUNK_SAMPLES = 1 << 18
@@ -63,13 +68,20 @@ CHUNK_SAMPLES = 1 << 18
 class RenderOptions:
     """How to render.
 
-    - `mode`: a key of `MODES` (`"opengl"`, `"direct"`).
+    - `mode`: a key of `MODES` (`"opengl"`, `"direct"`, `"path"`, `"radiosity"`).
     - `width`, `height`: image size in pixels; `spp`: camera samples per pixel.
     - `seed`: PRNG seed (the image is a deterministic function of it).
     - `shadows`: shadow rays in mode `direct`.
-    - `shading`: `flat`, `gouraud` or `phong` (mode `opengl`).
+    - `shading`: `flat`, `gouraud` or `phong` (mode `opengl`); mode `radiosity`: `gouraud`
+      interpolates vertex values, anything else looks up patch values (`flat`).
     - `viewer`: `local` or `infinite` (mode `opengl`); `half_vector`: Blinn-Phong specular.
     - `ambient`: the OpenGL global ambient RGB (default: from the dome light, else 0).
+    - `max_depth`: longest light path, Mitsuba's meaning (-1: unbounded; 2: direct light)
+      in modes `path` and `radiosity` (which iterates `max_depth - 1` bounces).
+    - `rr_depth`: depth from which Russian roulette may end paths (mode `path`).
+    - `hide_emitters`: camera rays do not see emitters (mode `path`).
+    - `patch_size`: longest radiosity patch edge, metres (None: 1/16 of the scene's extent);
+      `form_factor_samples`: shadow rays per pair of patches (mode `radiosity`).
     - `chunk_samples`: most camera samples per chunk (bounds memory).
     - `progress`: show a progress bar.
     """
@@ -84,6 +96,11 @@ class RenderOptions:
     viewer: str = "local"
     half_vector: bool = False
     ambient: tuple[float, float, float] | None = None
+    max_depth: int = -1
+    rr_depth: int = RR_DEPTH
+    hide_emitters: bool = False
+    patch_size: float | None = None
+    form_factor_samples: int = DEFAULT_SAMPLES
     chunk_samples: int = CHUNK_SAMPLES
     progress: bool = False
 
@@ -94,7 +111,10 @@ class RenderOptions:
             raise ValueError(f"shading {self.shading!r} is not one of {SHADINGS}")
         if self.viewer not in VIEWERS:
             raise ValueError(f"viewer {self.viewer!r} is not one of {VIEWERS}")
-        for name in ("width", "height", "spp", "chunk_samples"):
+        if self.max_depth == 0 or self.max_depth < -1:
+            raise ValueError(f"max_depth must be -1 or a positive integer, got {self.max_depth}")
+        for name in ("width", "height", "spp", "chunk_samples", "rr_depth",
+                     "form_factor_samples"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be a positive integer, got {getattr(self, name)}")
 
@@ -104,6 +124,7 @@ class RenderResult:
     """A rendered image and what it cost.
 
     - `image (H, W, 3)` float32; `aovs`: `depth (H, W)`, `normal`, `albedo (H, W, 3)`.
+    - `spp`: samples per pixel in the image (`options.spp` unless interrupted early).
     - `build_s` (BVH), `compile_s` (the kernel; near 0 when cached), `render_s` (all
       chunks), seconds; `chunks`: how many.
     - `nonfinite`: camera samples dropped for a NaN or inf radiance.
@@ -112,6 +133,7 @@ class RenderResult:
     image: np.ndarray
     aovs: dict
     options: RenderOptions
+    spp: int
     build_s: float
     compile_s: float
     render_s: float
@@ -122,9 +144,11 @@ class RenderResult:
         """One line: the scene, the render and its times."""
         o = self.options
         line = (
-            f"{scene.summary()}; {o.mode} {o.width}x{o.height} {o.spp} spp; "
+            f"{scene.summary()}; {o.mode} {o.width}x{o.height} {self.spp} spp; "
             f"compile {self.compile_s:.2f} s, render {self.render_s:.2f} s"
         )
+        if self.spp < o.spp:
+            line += f"; interrupted after {self.spp} of {o.spp} spp"
         if self.nonfinite:
             line += f"; {self.nonfinite} non-finite samples dropped"
         return line
@@ -149,7 +173,23 @@ def _direct(scene: Scene, options: RenderOptions, tree, stage) -> AbstractIntegr
     return DirectIntegrator.from_scene(scene, tree, shadows=options.shadows)
 
 
-MODES: dict[str, Callable] = {"opengl": _opengl, "direct": _direct}
+def _path(scene: Scene, options: RenderOptions, tree, stage) -> AbstractIntegrator:
+    return PathIntegrator.from_scene(scene, tree, max_depth=options.max_depth,
+                                     rr_depth=options.rr_depth,
+                                     hide_emitters=options.hide_emitters)
+
+
+def _radiosity(scene: Scene, options: RenderOptions, tree, stage) -> AbstractIntegrator:
+    solution = solve_scene(
+        scene, tree, max_edge=options.patch_size, samples=options.form_factor_samples,
+        bounces=None if options.max_depth < 0 else options.max_depth - 1, seed=options.seed,
+        progress=options.progress)
+    shading = "gouraud" if options.shading == "gouraud" else "flat"
+    return RadiosityIntegrator.from_solution(scene, tree, solution, shading=shading)
+
+
+MODES: dict[str, Callable] = {"opengl": _opengl, "direct": _direct, "path": _path,
+                              "radiosity": _radiosity}
 
 
 def band_camera(camera: Camera, width: int, height: int, first_row: int, rows: int) -> Camera:
@@ -241,30 +281,40 @@ def render(scene: Scene, options: RenderOptions, *, stage=None, tree=None) -> Re
     bands, passes = math.ceil(h / rows), spp // samples
     base = jax.random.PRNGKey(options.seed)
     dyn = eqx.filter(integrator, eqx.is_array)
-    sums = [np.zeros((h, w, 3)), np.zeros((h, w)), np.zeros((h, w, 3)), np.zeros((h, w, 3))]
-    nonfinite, compile_s = 0, 0.0
+    shapes = ((h, w, 3), (h, w), (h, w, 3), (h, w, 3))
+    sums = [np.zeros(shape) for shape in shapes]
+    cameras = [band_camera(scene.camera, w, h, b * rows, rows) for b in range(bands)]
+    nonfinite, compile_s, done = 0, 0.0, 0
     start = time.perf_counter()
     with tqdm(total=bands * passes, desc=options.mode, unit="chunk",
               disable=not options.progress) as bar:
-        for b in range(bands):
-            camera = band_camera(scene.camera, w, h, b * rows, rows)
-            valid = min(rows, h - b * rows)
+        try:
             for k in range(passes):
-                key = jax.random.fold_in(jax.random.fold_in(base, b), k)
-                fn, seconds = _compiled(integrator, camera, key, w, rows, samples)
-                compile_s += seconds
-                *parts, bad = fn(dyn, camera, key)
-                for total, part in zip(sums, parts, strict=True):
-                    total[b * rows : b * rows + valid] += np.asarray(part)[:valid]
-                nonfinite += int(bad)
-                bar.update()
+                pass_sums = [np.zeros(shape) for shape in shapes]
+                for b, camera in enumerate(cameras):
+                    valid = min(rows, h - b * rows)
+                    key = jax.random.fold_in(jax.random.fold_in(base, b), k)
+                    fn, seconds = _compiled(integrator, camera, key, w, rows, samples)
+                    compile_s += seconds
+                    *parts, bad = fn(dyn, camera, key)
+                    for total, part in zip(pass_sums, parts, strict=True):
+                        total[b * rows : b * rows + valid] += np.asarray(part)[:valid]
+                    nonfinite += int(bad)
+                    bar.update()
+                for total, part in zip(sums, pass_sums, strict=True):
+                    total += part
+                done += 1
+        except KeyboardInterrupt:
+            if done == 0:
+                raise
     render_s = time.perf_counter() - start - compile_s
-    image, depth, normal, albedo = (s / spp for s in sums)
+    image, depth, normal, albedo = (s / (done * samples) for s in sums)
     return RenderResult(
         image=image.astype(np.float32),
         aovs={"depth": depth.astype(np.float32), "normal": normal.astype(np.float32),
               "albedo": albedo.astype(np.float32)},
         options=options,
+        spp=done * samples,
         build_s=build_s,
         compile_s=compile_s,
         render_s=render_s,

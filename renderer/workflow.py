@@ -26,9 +26,11 @@ from .mitsuba_scene import render_reference
 from .render import RenderOptions, RenderResult, render
 from .usd import LoadResult, load_stage
 
-REFERENCE_INTEGRATOR = {"direct": "direct", "opengl": "direct"}
+REFERENCE_INTEGRATOR = {"direct": "direct", "opengl": "direct", "path": "path",
+                        "radiosity": "path"}
 """The Mitsuba integrator that `--reference` uses for each mode (`opengl` is compared with the
-physically based `direct`: the difference is what the lighting model costs)."""
+physically based `direct`: the difference is what the lighting model costs; `path` and
+`radiosity` with Mitsuba's `path` at the same `max_depth`)."""
 
 
 def describe(loaded: LoadResult) -> str:
@@ -115,8 +117,10 @@ def render_file(
     lines = [result.summary(scene)]
     lines.extend(f"warning: {w}" for w in loaded.warnings)
     if reference:
+        integrator = REFERENCE_INTEGRATOR[options.mode]
         ref = render_reference(scene, options.width, options.height, options.spp,
-                               integrator=REFERENCE_INTEGRATOR[options.mode], seed=options.seed)
+                               integrator=integrator, seed=options.seed,
+                               max_depth=options.max_depth if integrator == "path" else None)
         ref_path = output.with_name(f"{output.stem}.mitsuba.exr")
         image_mod.write_exr(ref_path, ref.image, None, {**attributes, "renderer": "mitsuba"})
         files.append(ref_path)

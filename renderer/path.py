@@ -1,0 +1,298 @@
+"""Mode `path`: unidirectional path tracing with next-event estimation and MIS.
+
+The estimator is Mitsuba 3's `path` integrator, on our scene arrays, BRDFs and lights:
+
+- **Depth** (Mitsuba's `max_depth`): a path of depth `k` has `k` segments; `max_depth = 1`
+  shows the emitters seen directly, `2` adds direct lighting, `-1` is unbounded (Russian
+  roulette ends every path). Iteration `k = 0, 1, ...` of the bounce loop intersects the
+  rays of segment `k + 1`, adds the emission they find, and, while `k + 1 < max_depth`,
+  samples the lights (a segment `k + 2` ending on a light) and the BRDF (the next ray).
+- **Emission found by a ray**: analytic emitters (`renderer.lights.intersect`, closer than
+  the first triangle) end the path; emissive triangles (their material's emission, towards
+  the front or both sides when `doubleSided`) and the lights at infinity on a miss
+  (`renderer.lights.environment`) are weighted by MIS against light sampling; camera rays
+  count in full, or not at all with `hide_emitters` (Mitsuba's option of that name).
+- **Next-event estimation**: one sample of every light type present
+  (`renderer.lights.sample`, as `renderer.direct`), shadow rays of all types in one BVH
+  traversal, each weighted by the **power heuristic** `p_l² / (p_l² + p_b²)` against the
+  BRDF's density `p_b` of the same direction (delta lights: weight 1); a BRDF-sampled ray that
+  hits a light of type `k` is weighted `p_b² / (p_b² + p_k²)` with `p_k` that type's density
+  (`hit_pdf`, `mesh_pdf`, `environment_pdf`): each light type's integrand gets its two
+  strategies (Veach 1997, ch. 9).
+- **BRDF sampling** by each material's own `sample` (`renderer.material_table`); the
+  throughput is multiplied by `f cos θi / pdf`.
+- **Russian roulette** from depth `rr_depth` on (default 5, Mitsuba's): after the bounce of
+  iteration `k` with `k + 1 >= rr_depth`, a path survives with probability
+  `q = min(max_rgb(throughput), 0.95)` and is divided by `q`.
+
+**Wavefront with path regeneration, measured.** Each iteration of the bounce loop runs one
+stage at a time over `lanes` paths in flight: one closest-hit BVH traversal for all their
+rays, shading and light sampling, one any-hit traversal for all their shadow rays, BRDF
+sampling. A lane whose path ends writes its result and takes the next camera ray of the
+batch (the same lane pool as `renderer.bvh`'s traversal, one level up), so that iterations
+are not spent on finished paths while the longest path of the batch (Russian roulette
+makes that dozens of bounces) is still going. Measured on the Cornell box, 32 × 32 at
+256 spp, on this 2-core CPU (samples per second after compilation):
+
+| design | `max_depth = 8` | `max_depth = -1` |
+| --- | --- | --- |
+| megakernel: `vmap` of a whole path per sample (bounce and traversal loops per lane) | {MEGA8} | {MEGA1} |
+| wavefront, every path of the batch in lock step until the last one ends | 22 500 | 7 300 |
+| wavefront with regeneration, 32768 lanes (the default `LANES`) | {POOL8} | 37 100 |
+
+The megakernel loses because every nested `while_loop` of a `vmap`ped path runs until its
+slowest lane is done. Whatever the design, the BVH traversals take about 85 % of the time
+(`benchmarks/bench_path.py`).
+
+**Conventions.** World frame and units of `renderer.scene`; `renderer.surface` gives the
+local shading frame (normal `+z`, `wi` towards the light, `wo` towards the viewer) and
+spawns rays. The image loop, chunking and pixel filter (box, Mitsuba's `box` rfilter) are
+`renderer.render`'s; only the BRDF model structures and light types of the scene are traced.
+
+```python
+from renderer.path import PathIntegrator
+integrator = PathIntegrator.from_scene(scene, tree, max_depth=8)
+samples = integrator.li(rays, key)        # PixelSamples per camera ray
+```
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import NamedTuple
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+
+from . import bvh as bvh_mod
+from . import lights as lights_mod
+from .integrator import AbstractIntegrator, PixelSamples, Rays
+from .lights import LightSet
+from .material_table import MaterialTable
+from .scene import Geometry, Scene
+from .surface import SHADOW_EPSILON, Surface, surface_at
+
+RR_DEPTH = 5
+RR_MAX = 0.95
+LANES = 1 << 15
+
+
+def power_heuristic(pdf_a, pdf_b):
+    """`pdf_a² / (pdf_a² + pdf_b²)`, 0 where `pdf_a = 0` (Veach's power heuristic, β = 2)."""
+    a2, b2 = pdf_a * pdf_a, pdf_b * pdf_b
+    ok = a2 > 0
+    return jnp.where(ok, a2 / jnp.where(ok, a2 + b2, 1.0), 0.0)
+
+
+class _State(NamedTuple):
+    """Per-lane state of the bounce loop (batch `(L,)`)."""
+
+    origin: jax.Array
+    direction: jax.Array
+    tmin: jax.Array
+    tmax: jax.Array
+    throughput: jax.Array
+    radiance: jax.Array
+    active: jax.Array
+    prev_p: jax.Array  # the vertex the ray left (for the light pdf of what it hits)
+    prev_pdf: jax.Array  # the BRDF density of the ray's direction there
+    distance: jax.Array  # AOVs of the first hit
+    normal: jax.Array
+    albedo: jax.Array
+    depth: jax.Array  # per path: the iteration it is at
+
+
+def _tiled(surf: Surface, k: int) -> Surface:
+    return jax.tree.map(lambda x: jnp.concatenate([x] * k), surf)
+
+
+def _select(mask, a, b):
+    """`where(mask, a, b)` over matching pytrees of per-lane arrays (mask `(L,)`)."""
+    return jax.tree.map(
+        lambda x, y: jnp.where(mask.reshape(mask.shape + (1,) * (x.ndim - 1)), x, y), a, b)
+
+
+def _only(lights: LightSet, kind: str) -> LightSet:
+    """`lights` restricted to the light type `kind` (for one type's environment radiance)."""
+    return dataclasses.replace(lights, kinds=(kind,))
+
+
+class PathIntegrator(AbstractIntegrator):
+    """Mode `path` (see the module docstring). `max_depth`, `rr_depth` and
+    `hide_emitters` are static."""
+
+    tree: bvh_mod.BVH
+    geometry: Geometry
+    lights: LightSet
+    materials: MaterialTable
+    max_depth: int = eqx.field(static=True)
+    rr_depth: int = eqx.field(static=True)
+    hide_emitters: bool = eqx.field(static=True)
+    lanes: int = eqx.field(static=True)
+
+    @classmethod
+    def from_scene(cls, scene: Scene, tree: bvh_mod.BVH, *, max_depth: int = -1,
+                   rr_depth: int = RR_DEPTH, hide_emitters: bool = False,
+                   lanes: int = LANES) -> PathIntegrator:
+        """The integrator for `scene` and its BVH `tree`.
+
+        **Arguments:**
+
+        - `max_depth`: longest path (segments), Mitsuba's meaning; -1 for unbounded.
+        - `rr_depth`: depth from which Russian roulette may end paths (>= 1).
+        - `hide_emitters`: camera rays do not see emitters (nor the environment).
+        - `lanes`: paths in flight at once (see the module docstring).
+        """
+        if max_depth == 0 or max_depth < -1:
+            raise ValueError(f"max_depth must be -1 or >= 1, got {max_depth}")
+        if rr_depth < 1:
+            raise ValueError(f"rr_depth must be >= 1, got {rr_depth}")
+        return cls(tree, scene.geometry, LightSet.from_scene(scene),
+                   MaterialTable.from_scene(scene), max_depth, rr_depth, hide_emitters, lanes)
+
+    # -- emission found by the rays ---------------------------------------------------------
+    def _emission_weight(self, s: _State, light_pdf):
+        """MIS weight of emission found at iteration `s.depth` (1 for camera rays)."""
+        first = s.depth == 0
+        if self.hide_emitters:
+            return jnp.where(first, 0.0, power_heuristic(s.prev_pdf, light_pdf))
+        return jnp.where(first, 1.0, power_heuristic(s.prev_pdf, light_pdf))
+
+    def _found_emission(self, s: _State, surf: Surface):
+        """Radiance found by this iteration's rays, weighted, and where a shape light ends
+        the path: `(radiance (N, 3), shape_hit (N,))`."""
+        lights, d = self.lights, s.direction
+        found = jnp.zeros_like(s.radiance)
+        t_surface = jnp.where(surf.hit, surf.t, jnp.inf)
+        shape_hit = jnp.zeros(s.active.shape, bool)
+        if "mesh" in lights.kinds:
+            facing = surf.hit & (surf.front | self.geometry.double_sided[surf.triangle])
+            le = jnp.where(facing[:, None], self.materials.emission[surf.material], 0.0)
+            pdf = lights_mod.mesh_pdf(lights, surf.triangle, s.prev_p, surf.p)
+            found = found + le * self._emission_weight(s, pdf)[:, None]
+        if lights.shape_kinds:
+            em = lights_mod.intersect(lights, s.origin, d, s.tmin,
+                                      jnp.minimum(t_surface, s.tmax))
+            shape_hit = jnp.isfinite(em.t)
+            le = lights_mod.emitted(lights, em, d)
+            w = self._emission_weight(s, lights_mod.hit_pdf(lights, em, s.prev_p))
+            found = jnp.where(shape_hit[:, None], le * w[:, None], found)
+        miss = ~surf.hit & ~shape_hit
+        for kind in lights.environment_kinds:
+            le = lights_mod.environment(_only(lights, kind), d)
+            w = self._emission_weight(s, lights_mod.environment_pdf(lights, kind, d))
+            found = found + jnp.where(miss[:, None], le * w[:, None], 0.0)
+        return jnp.where(s.active[:, None], found * s.throughput, 0.0), shape_hit
+
+    # -- next-event estimation ------------------------------------------------------------------
+    def _next_event(self, surf: Surface, wo_local, active, key):
+        """MIS-weighted light samples of every type (one each), shadowed: `(N, 3)`."""
+        lights = self.lights
+        kinds = lights.kinds
+        n = surf.p.shape[0]
+        u = jax.random.uniform(key, (len(kinds), n, 3), dtype=surf.p.dtype)
+        samples = [lights_mod.sample(lights, kind, surf.p, u[k]) for k, kind in enumerate(kinds)]
+        wi = jnp.concatenate([s.wi for s in samples])
+        every = _tiled(surf, len(kinds))
+        wi_local = every.to_local(wi)
+        wo_all = jnp.concatenate([wo_local] * len(kinds))
+        f = self.materials.eval(every.material, wi_local, wo_all)
+        pdf_b = self.materials.pdf(every.material, wi_local, wo_all)
+        pdf_l = jnp.concatenate([s.pdf for s in samples])
+        delta = jnp.concatenate([s.delta for s in samples])
+        mis = jnp.where(delta, 1.0, power_heuristic(pdf_l, pdf_b))
+        weight = jnp.concatenate([s.weight for s in samples])
+        contrib = f * (jnp.maximum(wi_local[:, 2], 0.0) * mis)[:, None] * weight
+        live = jnp.concatenate([active] * len(kinds)) & jnp.any(contrib > 0, axis=-1)
+        distance = jnp.concatenate([s.distance for s in samples])
+        origins = every.spawn(wi)
+        tmax = jnp.where(live, distance * (1.0 - SHADOW_EPSILON), 0.0)
+        blocked = bvh_mod.occluded(self.tree, origins, wi, tmax) | lights_mod.occluded(
+            lights, origins, wi, tmax)
+        contrib = jnp.where((live & ~blocked)[:, None], contrib, 0.0)
+        return contrib.reshape(len(kinds), n, 3).sum(axis=0)
+
+    # -- one bounce -----------------------------------------------------------------------------
+    def _bounce(self, s: _State, key) -> _State:
+        key_light, key_bsdf, key_rr = jax.random.split(key, 3)
+        n = s.active.shape[0]
+        tmax = jnp.where(s.active, s.tmax, 0.0)
+        hit = bvh_mod.intersect(self.tree, s.origin, s.direction, s.tmin, tmax)
+        surf = surface_at(self.geometry, hit, s.origin, s.direction)
+        found, shape_hit = self._found_emission(s, surf)
+        radiance = s.radiance + found
+        at_surface = s.active & surf.hit & ~shape_hit
+        more = s.depth + 1 < self.max_depth if self.max_depth > 0 else True
+        go_on = at_surface & more
+        wo_local = surf.to_local(surf.wo)
+        if self.lights.kinds:
+            direct = self._next_event(surf, wo_local, go_on, key_light)
+            radiance = radiance + s.throughput * direct
+        u = jax.random.uniform(key_bsdf, (n, 2), dtype=s.origin.dtype)
+        wi_local, pdf, weight = self.materials.sample(surf.material, wo_local, u)
+        wi = surf.to_world(wi_local)
+        throughput = s.throughput * weight
+        peak = jnp.max(throughput, axis=-1)
+        active = go_on & (pdf > 0) & (peak > 0)
+        q = jnp.minimum(peak, RR_MAX)
+        roulette = s.depth + 1 >= self.rr_depth
+        survive = jax.random.uniform(key_rr, (n,), dtype=q.dtype) < q
+        active = active & (~roulette | survive)
+        scale = jnp.where(roulette & (q > 0), 1.0 / jnp.where(q > 0, q, 1.0), 1.0)
+        throughput = throughput * scale[:, None]
+        first = s.depth == 0
+        first3 = first[:, None]
+        return _State(
+            origin=surf.spawn(wi),
+            direction=wi,
+            tmin=jnp.zeros_like(s.tmin),
+            tmax=jnp.full_like(s.tmax, jnp.inf),
+            throughput=throughput,
+            radiance=radiance,
+            active=active,
+            prev_p=surf.p,
+            prev_pdf=pdf,
+            distance=jnp.where(first, jnp.where(at_surface, surf.t, 0.0), s.distance),
+            normal=jnp.where(first3, jnp.where(at_surface[:, None], surf.ns, 0.0), s.normal),
+            albedo=jnp.where(first3, jnp.where(at_surface[:, None], weight, 0.0), s.albedo),
+            depth=s.depth + 1,
+        )
+
+    def _fresh(self, rays: Rays, index) -> _State:
+        """New paths for the camera rays `index (L,)`."""
+        o = rays.origins[index]
+        lanes = index.shape[0]
+        zeros3 = jnp.zeros_like(o)
+        tmin, tmax = rays.tmin[index], rays.tmax[index]
+        return _State(
+            origin=o, direction=rays.directions[index], tmin=tmin, tmax=tmax,
+            throughput=jnp.ones_like(o), radiance=zeros3, active=tmax > tmin, prev_p=o,
+            prev_pdf=jnp.zeros(lanes, o.dtype), distance=jnp.zeros(lanes, o.dtype),
+            normal=zeros3, albedo=zeros3, depth=jnp.zeros(lanes, jnp.int32),
+        )
+
+    def li(self, rays: Rays, key) -> PixelSamples:
+        """Trace one path per camera ray (module docstring), `lanes` at a time."""
+        n = rays.origins.shape[0]
+        lanes = min(self.lanes, n)
+        zeros3 = jnp.zeros_like(rays.origins)
+        out = PixelSamples(zeros3, jnp.zeros(n, zeros3.dtype), zeros3, zeros3)
+        ids = jnp.arange(lanes, dtype=jnp.int32)
+
+        def body(carry):
+            s, ids, nxt, out, k = carry
+            s = self._bounce(s, jax.random.fold_in(key, k))
+            done = ~s.active & (ids >= 0)
+            target = jnp.where(done, ids, n)  # out of range: dropped
+            out = PixelSamples(*(o.at[target].set(v, mode="drop") for o, v in
+                                 zip(out, (s.radiance, s.distance, s.normal, s.albedo), strict=True)))
+            new = nxt + jnp.cumsum(done, dtype=jnp.int32) - 1
+            refill = done & (new < n)
+            s = _select(refill, self._fresh(rays, jnp.minimum(new, n - 1)), s)
+            ids = jnp.where(refill, new, jnp.where(done, -1, ids))
+            return s, ids, nxt + jnp.sum(done, dtype=jnp.int32), out, k + 1
+
+        carry = (self._fresh(rays, ids), ids, jnp.array(lanes, jnp.int32), out,
+                 jnp.array(0, jnp.int32))
+        return jax.lax.while_loop(lambda c: jnp.any(c[1] >= 0), body, carry)[3]
