@@ -384,11 +384,11 @@ def _shaped(table, row, emit_dir, normal):
     return table.radiance[row] * shaping_factor(table.shaping, row, axis[row], emit_dir, normal)
 
 
-def _area_sample(table, row, p, point, normal, area, front_only=True):
+def _area_sample(table, row, p, point, normal, area):
     """The sample towards `point` of an area light sampled uniformly by `area`."""
     wi, dist = _toward(p, point)
     cos_l = _dot(normal, -wi)
-    lit = cos_l > 0 if front_only else jnp.ones(cos_l.shape, bool)
+    lit = cos_l > 0  # the emitting side faces p
     radiance = jnp.where(lit[..., None], _shaped(table, row, -wi, normal), 0.0)
     pdf = _area_pdf_to_solid_angle(1.0 / area, dist, cos_l)
     return LightSample(wi, dist, radiance, jnp.where(lit, pdf, 0.0), jnp.zeros(dist.shape, bool))
