@@ -35,7 +35,7 @@ setup() {
 cmd=${1:-}
 shift || true
 case "$cmd" in
-    demo) setup; exec .venv/bin/python -m brdf.demo "$@" ;;
+    demo) setup; exec .venv/bin/python -m renderer.demo "$@" ;;
     test) setup; exec .venv/bin/python -m pytest -q "$@" ;;
     setup) setup ;;
     *) echo "usage: ./run.sh demo|test|setup [args...]" >&2; exit 2 ;;

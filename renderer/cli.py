@@ -1,4 +1,4 @@
-"""The `brdf-scene` command: `render` and `info`; each command parses its arguments and calls
+"""The `brdf-scene` command: `render`, `info` and `compare`; each command parses its arguments and calls
 `renderer.workflow`, which is importable on its own.
 
 ```
@@ -8,6 +8,8 @@ brdf-scene render scene.usda --mode opengl --shading gouraud -o gl.exr
 brdf-scene render scene.usda --mode path --max-depth 8 --spp 256 -o gi.exr --reference
 brdf-scene render scene.usda --mode radiosity --patch-size 0.5 -o radiosity.exr
 brdf-scene info scene.usda
+brdf-scene compare scenes/glossy-corner.usda scenes/cornell-glossy.usda \
+    --models lambert,ggx,ggx+lambert --modes opengl,direct,direct+shadows,path --spp 64 -o out/
 ```
 """
 
@@ -17,6 +19,7 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
+from tqdm.auto import tqdm
 
 from brdf import compilation_cache
 
@@ -110,3 +113,53 @@ def info_command(
     except _ERRORS as exc:
         _fail(exc)
     typer.echo(describe(loaded))
+
+
+@app.command("compare")
+def compare_command(
+    scenes: Annotated[list[Path], typer.Argument(help="USD stages to compare")],
+    output: Annotated[Path, Opt("-o", "--output", help="output directory")],
+    models: Annotated[str, Opt(help="candidate models, comma separated")] = "lambert,ggx,ggx+lambert",
+    modes: Annotated[str, Opt(help="modes, comma separated: opengl, direct, "
+                                   "direct+shadows, path")] = "opengl,direct,direct+shadows,path",
+    spp: Annotated[int, Opt(help="samples per pixel of the JAX renders")] = 64,
+    reference_spp: Annotated[int, Opt(help="samples per pixel of Mitsuba's reference")] = 1024,
+    width: Annotated[int, Opt(help="image width")] = 96,
+    height: Annotated[int, Opt(help="image height")] = 96,
+    max_depth: Annotated[int, Opt(help="path length limit (Mitsuba's max_depth)")] = 8,
+    tolerance: Annotated[float, Opt(help="selection: FLIP slack against the truth set")] = 0.02,
+    samples: Annotated[int, Opt(help="measurement pairs per material")] = 6000,
+    seed: Annotated[int, Opt(help="render seed")] = 0,
+    cache: Annotated[Path | None, Opt(help="cache directory (default OUTPUT/cache)")] = None,
+):
+    """Measure, fit, render locally and globally with every fitted model, compare with
+    Mitsuba, and write OUTPUT/report.html and OUTPUT/results.json. Exit 1 if anything
+    failed."""
+    from .compare import CompareOptions, compare_scenes
+    from .material_fits import FitSettings
+
+    try:
+        options = CompareOptions(
+            models=tuple(m.strip() for m in models.split(",") if m.strip()),
+            modes=tuple(m.strip() for m in modes.split(",") if m.strip()),
+            width=width, height=height, spp=spp, reference_spp=reference_spp,
+            max_depth=max_depth, tolerance=tolerance, seed=seed,
+            fit=FitSettings(count=samples, seed=seed))
+    except ValueError as exc:
+        _fail(exc)
+    with tqdm(desc="compare", unit="step") as bar:
+        def step(label):
+            bar.set_postfix_str(label[-60:])
+            bar.update()
+
+        results = compare_scenes(scenes, options, output, cache_dir=cache, progress=step)
+    errors = [e for s in results["scenes"] for e in s.get("errors", [])]
+    for s in results["scenes"]:
+        chosen = {k.rsplit("/", 1)[-1]: v["model"]
+                  for k, v in s.get("selection", {}).get("materials", {}).items()}
+        typer.echo(f"{s['scene']}: selected {chosen}")
+    for e in errors:
+        typer.echo(f"failed: {e}", err=True)
+    typer.echo(f"report: {output / 'report.html'}")
+    if errors:
+        raise typer.Exit(1)

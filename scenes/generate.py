@@ -272,7 +272,7 @@ def glossy_corner() -> Usd.Stage:
     quad(stage, "/World/LeftWall", [(0, 0, 3), (0, 0, 0), (0, 2, 0), (0, 2, 3)], left)
     quad(stage, "/World/BackWall", [(0, 0, 0), (3, 0, 0), (3, 2, 0), (0, 2, 0)], right)
     sphere(stage, "/World/Ball", (1.0, 0.35, 1.0), 0.35, diffuse(stage, "Ball", (0.7, 0.2, 0.2)))
-    sphere_light(stage, "/World/Lamp", (2.6, 1.2, 2.6), 0.15, 60.0)
+    sphere_light(stage, "/World/Lamp", (1.0, 1.8, 0.3), 0.15, 60.0)  # casts the ball's shadow forwards
     camera(stage, (3.6, 1.5, 3.6), (0.6, 0.5, 0.6), 45.0)
     return stage
 
