@@ -31,17 +31,19 @@ rays, shading and light sampling, one any-hit traversal for all their shadow ray
 sampling. A lane whose path ends writes its result and takes the next camera ray of the
 batch (the same lane pool as `renderer.bvh`'s traversal, one level up), so that iterations
 are not spent on finished paths while the longest path of the batch (Russian roulette
-makes that dozens of bounces) is still going. Measured on the Cornell box, 32 × 32 at
-256 spp, on this 2-core CPU (samples per second after compilation):
+makes that dozens of bounces) is still going. Measured on the (diffuse) Cornell box,
+32 × 32 at 256 spp (one chunk of 2^18 camera rays), on this shared 2-core CPU, in samples per
+second after compilation:
 
 | design | `max_depth = 8` | `max_depth = -1` |
 | --- | --- | --- |
-| megakernel: `vmap` of a whole path per sample (bounce and traversal loops per lane) | {MEGA8} | {MEGA1} |
-| wavefront, every path of the batch in lock step until the last one ends | 22 500 | 7 300 |
-| wavefront with regeneration, 32768 lanes (the default `LANES`) | {POOL8} | 37 100 |
+| megakernel: `vmap` of a whole path per sample (bounce and traversal loops per lane) | 8 600 | 4 700 |
+| wavefront, every path of the batch in lock step until the last one ends | 30 700 | 11 700 |
+| wavefront with regeneration, 32768 lanes (the default `LANES`) | 37 700 | 40 800 |
 
 The megakernel loses because every nested `while_loop` of a `vmap`ped path runs until its
-slowest lane is done. Whatever the design, the BVH traversals take about 85 % of the time
+slowest lane is done; the lock-step wavefront spends the Russian-roulette tail on finished
+paths. Whatever the design, the BVH traversals take about 85 % of the time
 (`benchmarks/bench_path.py`).
 
 **Conventions.** World frame and units of `renderer.scene`; `renderer.surface` gives the

@@ -9,21 +9,32 @@ direction, so the radiosity equation `B_i = E_i + ρ_i Σ_j F_ij B_j` divided by
 with `Le` the emitted radiance (W·sr⁻¹·m⁻²) and `F_ij` the form factor: the fraction of the
 power leaving patch `i` that arrives at patch `j`.
 
-1. **Patches** (`make_patches`). Every side of a triangle that can reflect or emit is a
-   surface: the front side (where its geometric normal points) of every triangle, and the back
-   side of double-sided triangles and of two-sided emitters. Each side is split into `n²`
-   congruent sub-triangles by the regular barycentric grid, `n = ceil(longest edge /
-   max_edge)`. A side's reflectance is its material's Lambertian albedo (`diffuse_albedo`;
-   0 on the back of a one-sided triangle, which reflects nothing, as the BRDFs below their
-   horizon), its emission the material's emitted radiance.
-2. **Form factors by ray casting** (`form_factors`; Wallace, Elmquist & Haines 1989). For
-   each unordered pair of patches that can see each other at all (each has a corner in front
-   of the other's plane), `samples` stratified pairs of points `x ∈ i`, `y ∈ j` give
-   `A_i F_ij = A_j F_ji ≈ (A_i A_j / S) Σ_s cos θx cos θy V(x, y) / (π r² + a)` with
-   `a = (A_i + A_j) / 2S`: the point-to-disk form factor, bounded where `r → 0` (patches
-   meeting at a corner), computed once per pair so that reciprocity holds exactly. The
-   visibility `V` is a shadow ray through the scene's BVH (`renderer.bvh.occluded`) between
-   the points lifted off their patches by `1e-4` of the scene's diagonal.
+1. **Patches** (`make_patches`). Every side of a triangle that reflects or emits is a
+   surface: the front side (where its geometric normal points) of every triangle, and the
+   back side of double-sided ones (the back of a one-sided triangle reflects and emits
+   nothing, as the BRDFs below their horizon and `renderer.direct`'s emission). Each side is
+   split into `n²` congruent sub-triangles by the regular barycentric grid, `n = ceil(longest
+   edge / max_edge)`. A side's reflectance is its material's Lambertian albedo
+   (`diffuse_albedo`), its emission the material's emitted radiance.
+2. **Form factors by ray casting** (`form_factors`; after Wallace, Elmquist & Haines 1989,
+   with the analytic point-to-polygon kernel of Baum, Rushmeier & Winget 1989). For each
+   unordered pair of patches that can see each other at all (each has a corner in front of
+   the other's plane), `S = samples` stratified points `x_s ∈ i` and `y_s ∈ j` (one per cell
+   of the `√S × √S` barycentric grid of each patch; `samples` must be a square) give
+
+       A_i F_ij = A_j F_ji ≈ ½ (A_i/S Σ_s F(x_s → j) V_s + A_j/S Σ_s F(y_s → i) V_s)
+
+   with `F(x → j)` the exact form factor from the point `x` to the part of triangle `j` in
+   front of it (Lambert's contour formula, `(1/2π) |Σ_k γ_k n · û_k|`, after clipping `j`
+   to the half-space in front of `x`), which stays exact where patches meet at a corner, and
+   `V_s` the visibility of the segment `x_s y_s`: a shadow ray through the scene's BVH
+   (`renderer.bvh.occluded`) between the points lifted off their patches by `1e-4` of the
+   scene's diagonal. Each pair is computed once, so reciprocity holds exactly; the average
+   of both directions halves the variance. In a closed box the rows of `F` sum to 1 within
+   the estimate's noise. Cost: `S` shadow rays for each of the about `P² / 3` pairs facing
+   each other, 9 M for the Cornell box at `max_edge = 0.4` (5282 patches, `S = 1`): 40 s on
+   this 2-core CPU, where the constant elements come within 1.3 % (mean relative error per
+   8 × 8 pixel, outside the light) of a 131072-spp Mitsuba path-traced image.
 3. **Jacobi iteration** (`solve`): `L⁰ = Le`, `L^{k+1} = Le + ρ ⊙ F L^k`. Iterate `k` holds
    every light path of up to `k` diffuse bounces, so `bounces = k` matches a path tracer's
    `max_depth = k + 1` (Mitsuba's meaning: `max_depth = 2` is direct lighting); `bounces =
