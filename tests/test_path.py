@@ -11,7 +11,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from conftest import shared_file
+from typer.testing import CliRunner
 
+from renderer import render as render_module
+from renderer.cli import app
+from renderer.image import read_exr
 from renderer.metrics import rel_mse
 from renderer.mitsuba_scene import render_reference
 from renderer.path import PathIntegrator
@@ -159,6 +163,40 @@ def test_furnace_diffuse_sphere_in_a_dome(scenes, albedo):
     assert [m.model.__class__.__name__ for m in scene.materials] == ["Lambertian"]
     image = render_path(scene, 4, 16384, max_depth=-1)
     np.testing.assert_allclose(image, albedo, rtol=0.01)
+
+
+def test_command_renders_mode_path(scenes, tmp_path):
+    """`brdf-scene render --mode path` (the same kernel as the furnace above)."""
+    scene = scenes["dome-0.5"]
+    out = tmp_path / "furnace.exr"
+    r = CliRunner().invoke(app, ["render", scene.info.path, "--mode", "path", "--spp", "16384",
+                                 "--width", "4", "--height", "4", "--max-depth", "-1",
+                                 "-o", str(out), "--no-progress", "--no-preview"])
+    assert r.exit_code == 0, r.output
+    assert "path 4x4 16384 spp" in r.output.splitlines()[0]
+    np.testing.assert_allclose(read_exr(out)[0], 0.5, rtol=0.01)
+
+
+def test_an_interrupted_render_is_the_mean_of_the_passes_done(scenes, monkeypatch):
+    """Stopping early (Ctrl-C) during pass 3 returns the mean of passes 1 and 2."""
+    calls = []
+
+    def compiled(integrator, camera, key, width, rows, spp):
+        def kernel(dyn, cam, k):
+            calls.append(k)
+            if len(calls) == 3:
+                raise KeyboardInterrupt
+            value = np.full((rows, width, 3), len(calls) * spp, np.float32)
+            zeros = np.zeros((rows, width), np.float32)
+            return value, zeros, value, value, 0
+        return kernel, 0.0
+
+    monkeypatch.setattr(render_module, "_compiled", compiled)
+    options = RenderOptions(mode="path", width=4, height=4, spp=64, chunk_samples=4 * 4 * 16)
+    result = render(scenes["dome-0.5"], options)
+    assert result.spp == 32
+    np.testing.assert_array_equal(result.image, 1.5)
+    assert "interrupted after 32 of 64 spp" in result.summary(scenes["dome-0.5"])
 
 
 @pytest.mark.parametrize("albedo", [1.0, 0.5])
