@@ -42,9 +42,16 @@ from .scene import Geometry, Scene
 from .surface import SHADOW_EPSILON, Surface, surface_at
 
 
+def power_heuristic(pdf_a, pdf_b):
+    """`pdf_a² / (pdf_a² + pdf_b²)`, 0 where `pdf_a = 0` (Veach's power heuristic, β = 2)."""
+    a2, b2 = pdf_a * pdf_a, pdf_b * pdf_b
+    ok = a2 > 0
+    return jnp.where(ok, a2 / jnp.where(ok, a2 + b2, 1.0), 0.0)
+
+
 def estimate_direct(
     lights: LightSet, materials: MaterialTable, tree: bvh_mod.BVH, surf: Surface, key, *,
-    shadows: bool,
+    shadows: bool, mis: bool = False,
 ):
     """Next-event estimate `(N, 3)` of the direct light reflected at `surf` towards `surf.wo`.
 
@@ -54,6 +61,9 @@ def estimate_direct(
     - `surf`: shading points (`renderer.surface.Surface`, batch `(N,)`).
     - `key`: PRNG key (three uniforms per point and light type).
     - `shadows`: whether to trace shadow rays (static).
+    - `mis`: weight each non-delta sample by `power_heuristic(pdf_light, pdf_brdf)` against
+      the material's own sampling density of the same direction (static; `renderer.path`
+      adds the BRDF-sampled half).
 
     **Returns:** RGB radiance; 0 where `surf.hit` is false.
     """
@@ -66,9 +76,15 @@ def estimate_direct(
     wi = jnp.concatenate([s.wi for s in samples])
     every = _tiled(surf, len(kinds))  # (K·N,) layout: light type major
     wi_local = every.to_local(wi)
-    f = materials.eval(every.material, wi_local, every.to_local(every.wo))
+    wo_local = every.to_local(every.wo)
+    f = materials.eval(every.material, wi_local, wo_local)
     weight = jnp.concatenate([s.weight for s in samples])
     contrib = f * jnp.maximum(wi_local[:, 2], 0.0)[:, None] * weight
+    if mis:
+        pdf_light = jnp.concatenate([s.pdf for s in samples])
+        delta = jnp.concatenate([s.delta for s in samples])
+        pdf_brdf = materials.pdf(every.material, wi_local, wo_local)
+        contrib = contrib * jnp.where(delta, 1.0, power_heuristic(pdf_light, pdf_brdf))[:, None]
     active = every.hit & jnp.any(contrib > 0, axis=-1)
     if shadows:
         origins, directions, tmax = shadow_rays(every, wi, jnp.concatenate(

@@ -12,13 +12,14 @@ The estimator is Mitsuba 3's `path` integrator, on our scene arrays, BRDFs and l
   the front or both sides when `doubleSided`) and the lights at infinity on a miss
   (`renderer.lights.environment`) are weighted by MIS against light sampling; camera rays
   count in full, or not at all with `hide_emitters` (Mitsuba's option of that name).
-- **Next-event estimation**: one sample of every light type present
-  (`renderer.lights.sample`, as `renderer.direct`), shadow rays of all types in one BVH
-  traversal, each weighted by the **power heuristic** `p_l² / (p_l² + p_b²)` against the
-  BRDF's density `p_b` of the same direction (delta lights: weight 1); a BRDF-sampled ray that
-  hits a light of type `k` is weighted `p_b² / (p_b² + p_k²)` with `p_k` that type's density
-  (`hit_pdf`, `mesh_pdf`, `environment_pdf`): each light type's integrand gets its two
-  strategies (Veach 1997, ch. 9).
+- **Next-event estimation** (`renderer.direct.estimate_direct` with `mis=True`): one sample
+  of every light type present (`renderer.lights.sample`; the dome cosine-weighted about the
+  shading normal), shadow rays of all types in one BVH traversal, each weighted by the
+  **power heuristic** `p_l² / (p_l² + p_b²)` against the BRDF's density `p_b` of the same
+  direction (delta lights: weight 1); a BRDF-sampled ray that hits a light of type `k` is
+  weighted `p_b² / (p_b² + p_k²)` with `p_k` that type's density (`hit_pdf`, `mesh_pdf`,
+  `environment_pdf` with the previous vertex's shading normal): each light type's integrand
+  gets its two strategies (Veach 1997, ch. 9).
 - **BRDF sampling** by each material's own `sample` (`renderer.material_table`); the
   throughput is multiplied by `f cos θi / pdf`.
 - **Russian roulette** from depth `rr_depth` on (default 5, Mitsuba's): after the bounce of
@@ -69,22 +70,16 @@ import jax.numpy as jnp
 
 from . import bvh as bvh_mod
 from . import lights as lights_mod
+from .direct import estimate_direct, power_heuristic
 from .integrator import AbstractIntegrator, PixelSamples, Rays
 from .lights import LightSet
 from .material_table import MaterialTable
 from .scene import Geometry, Scene
-from .surface import SHADOW_EPSILON, Surface, surface_at
+from .surface import Surface, surface_at
 
 RR_DEPTH = 5
 RR_MAX = 0.95
 LANES = 1 << 15
-
-
-def power_heuristic(pdf_a, pdf_b):
-    """`pdf_a² / (pdf_a² + pdf_b²)`, 0 where `pdf_a = 0` (Veach's power heuristic, β = 2)."""
-    a2, b2 = pdf_a * pdf_a, pdf_b * pdf_b
-    ok = a2 > 0
-    return jnp.where(ok, a2 / jnp.where(ok, a2 + b2, 1.0), 0.0)
 
 
 class _State(NamedTuple):
@@ -99,14 +94,11 @@ class _State(NamedTuple):
     active: jax.Array
     prev_p: jax.Array  # the vertex the ray left (for the light pdf of what it hits)
     prev_pdf: jax.Array  # the BRDF density of the ray's direction there
+    prev_ns: jax.Array  # its shading normal (the dome's light sampling is cosine-weighted)
     distance: jax.Array  # AOVs of the first hit
     normal: jax.Array
     albedo: jax.Array
     depth: jax.Array  # per path: the iteration it is at
-
-
-def _tiled(surf: Surface, k: int) -> Surface:
-    return jax.tree.map(lambda x: jnp.concatenate([x] * k), surf)
 
 
 def _select(mask, a, b):
@@ -183,37 +175,10 @@ class PathIntegrator(AbstractIntegrator):
         miss = ~surf.hit & ~shape_hit
         for kind in lights.environment_kinds:
             le = lights_mod.environment(_only(lights, kind), d)
-            w = self._emission_weight(s, lights_mod.environment_pdf(lights, kind, d))
+            pdf = lights_mod.environment_pdf(lights, kind, d, s.prev_ns)
+            w = self._emission_weight(s, pdf)
             found = found + jnp.where(miss[:, None], le * w[:, None], 0.0)
         return jnp.where(s.active[:, None], found * s.throughput, 0.0), shape_hit
-
-    # -- next-event estimation ------------------------------------------------------------------
-    def _next_event(self, surf: Surface, wo_local, active, key):
-        """MIS-weighted light samples of every type (one each), shadowed: `(N, 3)`."""
-        lights = self.lights
-        kinds = lights.kinds
-        n = surf.p.shape[0]
-        u = jax.random.uniform(key, (len(kinds), n, 3), dtype=surf.p.dtype)
-        samples = [lights_mod.sample(lights, kind, surf.p, u[k]) for k, kind in enumerate(kinds)]
-        wi = jnp.concatenate([s.wi for s in samples])
-        every = _tiled(surf, len(kinds))
-        wi_local = every.to_local(wi)
-        wo_all = jnp.concatenate([wo_local] * len(kinds))
-        f = self.materials.eval(every.material, wi_local, wo_all)
-        pdf_b = self.materials.pdf(every.material, wi_local, wo_all)
-        pdf_l = jnp.concatenate([s.pdf for s in samples])
-        delta = jnp.concatenate([s.delta for s in samples])
-        mis = jnp.where(delta, 1.0, power_heuristic(pdf_l, pdf_b))
-        weight = jnp.concatenate([s.weight for s in samples])
-        contrib = f * (jnp.maximum(wi_local[:, 2], 0.0) * mis)[:, None] * weight
-        live = jnp.concatenate([active] * len(kinds)) & jnp.any(contrib > 0, axis=-1)
-        distance = jnp.concatenate([s.distance for s in samples])
-        origins = every.spawn(wi)
-        tmax = jnp.where(live, distance * (1.0 - SHADOW_EPSILON), 0.0)
-        blocked = bvh_mod.occluded(self.tree, origins, wi, tmax) | lights_mod.occluded(
-            lights, origins, wi, tmax)
-        contrib = jnp.where((live & ~blocked)[:, None], contrib, 0.0)
-        return contrib.reshape(len(kinds), n, 3).sum(axis=0)
 
     # -- one bounce -----------------------------------------------------------------------------
     def _bounce(self, s: _State, key) -> _State:
@@ -229,7 +194,9 @@ class PathIntegrator(AbstractIntegrator):
         go_on = at_surface & more
         wo_local = surf.to_local(surf.wo)
         if self.lights.kinds:
-            direct = self._next_event(surf, wo_local, go_on, key_light)
+            direct = estimate_direct(self.lights, self.materials, self.tree,
+                                     surf._replace(hit=go_on), key_light, shadows=True,
+                                     mis=True)
             radiance = radiance + s.throughput * direct
         u = jax.random.uniform(key_bsdf, (n, 2), dtype=s.origin.dtype)
         wi_local, pdf, weight = self.materials.sample(surf.material, wo_local, u)
@@ -255,6 +222,7 @@ class PathIntegrator(AbstractIntegrator):
             active=active,
             prev_p=surf.p,
             prev_pdf=pdf,
+            prev_ns=surf.ns,
             distance=jnp.where(first, jnp.where(at_surface, surf.t, 0.0), s.distance),
             normal=jnp.where(first3, jnp.where(at_surface[:, None], surf.ns, 0.0), s.normal),
             albedo=jnp.where(first3, jnp.where(at_surface[:, None], weight, 0.0), s.albedo),
@@ -270,7 +238,8 @@ class PathIntegrator(AbstractIntegrator):
         return _State(
             origin=o, direction=rays.directions[index], tmin=tmin, tmax=tmax,
             throughput=jnp.ones_like(o), radiance=zeros3, active=tmax > tmin, prev_p=o,
-            prev_pdf=jnp.zeros(lanes, o.dtype), distance=jnp.zeros(lanes, o.dtype),
+            prev_pdf=jnp.zeros(lanes, o.dtype), prev_ns=zeros3,
+            distance=jnp.zeros(lanes, o.dtype),
             normal=zeros3, albedo=zeros3, depth=jnp.zeros(lanes, jnp.int32),
         )
 

@@ -32,9 +32,9 @@ power leaving patch `i` that arrives at patch `j`.
    scene's diagonal. Each pair is computed once, so reciprocity holds exactly; the average
    of both directions halves the variance. In a closed box the rows of `F` sum to 1 within
    the estimate's noise. Cost: `S` shadow rays for each of the about `P² / 3` pairs facing
-   each other, 9 M for the Cornell box at `max_edge = 0.4` (5282 patches, `S = 1`): 40 s on
-   this 2-core CPU, where the constant elements come within 1.3 % (mean relative error per
-   8 × 8 pixel, outside the light) of a 131072-spp Mitsuba path-traced image.
+   each other, 3.7 M for the Cornell box at `max_edge = 0.5` (3404 patches, `S = 1`): 20 s on
+   this 2-core CPU, where the constant elements come within 1.0 to 1.3 % (mean relative
+   error of 8 × 8 pixels' luminance, outside the light) of a 131072-spp Mitsuba image.
 3. **Jacobi iteration** (`solve`): `L⁰ = Le`, `L^{k+1} = Le + ρ ⊙ F L^k`. Iterate `k` holds
    every light path of up to `k` diffuse bounces, so `bounces = k` matches a path tracer's
    `max_depth = k + 1` (Mitsuba's meaning: `max_depth = 2` is direct lighting); `bounces =

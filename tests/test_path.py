@@ -232,7 +232,7 @@ def test_furnace_ggx_conductor_loses_single_scattering_energy(scenes):
 # ---------------------------------------------------------------------------------------
 
 CORNELL_SIZE = 16
-LEVELS = (64, 256, 1024)
+LEVELS = (64, 128, 256, 512, 1024)
 CHUNK = CORNELL_SIZE * CORNELL_SIZE * LEVELS[0]
 
 

@@ -160,10 +160,12 @@ def test_radiosity_agrees_with_path_on_the_diffuse_cornell_box(cornell):
     """Mean relative error of the luminance below 2 % outside the light (and the pixels next
     to it, where sub-pixel coverage of the bright light dominates both images' noise), at
     8 × 8 pixels so that the path tracer's noise (0.6 % at 16384 spp) leaves room for the
-    constant elements' discretisation error (1.3 % against a 131072-spp Mitsuba image)."""
+    constant elements' discretisation error (1.0 to 1.3 % against a 131072-spp Mitsuba
+    image). Both images take 16384 camera rays per pixel: with 1024, the radiosity image's
+    own sub-pixel coverage noise at edges adds 0.5 to 0.8 %."""
     scene, tree = cornell
     common = dict(width=SIZE, height=SIZE, max_depth=-1, seed=3)
-    ours = render(scene, RenderOptions(mode="radiosity", spp=1024, patch_size=0.4,
+    ours = render(scene, RenderOptions(mode="radiosity", spp=16384, patch_size=0.5,
                                        form_factor_samples=1, **common), tree=tree).image
     path = render(scene, RenderOptions(mode="path", spp=16384, **common), tree=tree).image
     luma = np.array([0.2126, 0.7152, 0.0722])
