@@ -2,13 +2,25 @@
 
 One `UsdShade.Material` per fitted sample set, at `/Materials/<name>`, with one `Shader` child
 `Shader` whose `info:id` is `brdf:<model>` (for example `brdf:ggx+lambert`) and whose inputs
-are the model's parameters: scalars as `float`, RGB as `color3f`. A summed model's parameter
-`ggx.alpha` becomes the input `inputs:ggx:alpha` (USD property names cannot hold `.`; the
-namespace separator `:` stands for it). The material's `outputs:surface` connects to the
-shader's `outputs:surface`. The fit's losses and source are kept as `customData`.
+are the model's parameters: scalars as `float`, RGB as `color3f`. The material's
+`outputs:surface` connects to the shader's `outputs:surface`. The fit's losses and source are
+kept as `customData`.
 
-`param_to_input` and `input_to_param` are the two directions of that naming rule; the
-renderer's loader uses `input_to_param`.
+**Input names.** A USD property name is a list of identifiers (`[A-Za-z_][A-Za-z0-9_]*`)
+joined by the namespace separator `:`, so neither the `.` of a summed model's parameter nor
+the `-` of a lobe name can appear in it. The rule, in both directions:
+
+| parameter | input |
+| --- | --- |
+| `alpha_u` (a single lobe's parameter) | `inputs:alpha_u` |
+| `ggx.alpha` | `inputs:ggx:alpha` |
+| `blinn-phong.ks` | `inputs:blinn_phong:ks` |
+| `ggx-conductor.edge_tint` | `inputs:ggx_conductor:edge_tint` |
+
+`.` becomes `:`, and in the lobe part (every token but the last) `-` becomes `_`. It is
+reversible because lobe names contain no `_` and parameter names no `-`; `param_to_input`
+raises `ValueError` for a name that breaks this. `param_to_input` and `input_to_param` are
+the two directions; the renderer's loader (`renderer.usd_materials`) uses `input_to_param`.
 """
 
 from __future__ import annotations
@@ -23,16 +35,35 @@ from .result import FitResult
 SHADER_ID_PREFIX = "brdf:"
 
 
+_IDENTIFIER = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
+
+
 def param_to_input(name: str) -> str:
-    """USD input name (without `inputs:`) of a model parameter: `ggx.alpha -> ggx:alpha`."""
-    return name.replace(".", ":")
+    """USD input name (without `inputs:`) of a model parameter: `ggx.alpha -> ggx:alpha`,
+    `blinn-phong.ks -> blinn_phong:ks` (the rule in the module docstring).
+
+    Raises `ValueError` when `name` has no reversible USD spelling (a lobe name with `_`, a
+    parameter name with `-`, or characters that no USD identifier can hold).
+    """
+    *lobes, param = name.split(".")
+    if any("_" in lobe for lobe in lobes) or "-" in param:
+        raise ValueError(
+            f"parameter {name!r} has no reversible USD input name (lobe names may not "
+            "contain '_', parameter names may not contain '-')"
+        )
+    tokens = [lobe.replace("-", "_") for lobe in lobes] + [param]
+    if not all(_IDENTIFIER.fullmatch(token) for token in tokens):
+        raise ValueError(f"parameter {name!r} has no valid USD input name")
+    return ":".join(tokens)
 
 
 def input_to_param(name: str) -> str:
-    """Model parameter of a USD input name (with or without `inputs:`)."""
+    """Model parameter of a USD input name (with or without `inputs:`): `ggx:alpha ->
+    ggx.alpha`, `blinn_phong:ks -> blinn-phong.ks`; the inverse of `param_to_input`."""
     if name.startswith("inputs:"):
         name = name[len("inputs:"):]
-    return name.replace(":", ".")
+    *lobes, param = name.split(":")
+    return ".".join([lobe.replace("_", "-") for lobe in lobes] + [param])
 
 
 def prim_name(text: str) -> str:

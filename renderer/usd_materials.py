@@ -26,9 +26,11 @@ mean when it is not constant, warned), or of grey 0.18 when it has none.
   - inputs driven by a texture or another shader use the UsdPreviewSurface default (warned);
     `opacity < 1`, `displacement` and normal maps are ignored (warned); `occlusion` is ignored.
 - `info:id = "brdf:<model>"`: the registry model `brdf.get_model(model)`, built from the
-  shader's inputs, named as the model's parameters. USD property names cannot contain `.`,
-  so a sum's `ggx.alpha` is written `inputs:ggx:alpha`. Scalars broadcast to RGB parameters;
-  missing parameters take their defaults and unknown ones are ignored (both warned).
+  shader's inputs, named as the model's parameters by `fitting.usd_export.input_to_param`
+  (USD property names hold neither `.` nor `-`: a sum's `ggx.alpha` is written
+  `inputs:ggx:alpha`, `blinn-phong.ks` is `inputs:blinn_phong:ks`). Scalars broadcast to RGB
+  parameters; missing parameters take their defaults and unknown inputs are ignored (both
+  warned, naming the inputs the model expects).
 - anything else is warned, and the gprim falls back to its `displayColor`.
 
 **Mitsuba ground truth** (stored as `MaterialRecord.mitsuba`, for the Mitsuba reference
@@ -52,6 +54,7 @@ from pxr import Gf, Sdf, Usd, UsdGeom, UsdShade
 
 import brdf
 from brdf import GGX, Lambertian, Schlick, Sum
+from fitting.usd_export import input_to_param, param_to_input
 
 from .scene import MaterialRecord
 from .usd_util import WarningLog
@@ -290,15 +293,21 @@ class MaterialTable:
             self.log.add(f"unknown brdf model ({exc})", path)
             return None
         wanted = {p.name: p for p in spec.params}
-        given = {inp.GetBaseName().replace(":", "."): inp for inp in shader.GetInputs()}
-        unknown = sorted(set(given) - set(wanted))
+        given = {input_to_param(inp.GetBaseName()): inp for inp in shader.GetInputs()}
+        unknown = sorted(inp.GetFullName() for pname, inp in given.items() if pname not in wanted)
         if unknown:
-            self.log.add(f"unknown parameters {unknown} of brdf model {name!r} ignored", path)
+            expected = ", ".join(f"inputs:{param_to_input(pname)}" for pname in wanted)
+            self.log.add(
+                f"unknown inputs {unknown} of brdf model {name!r} ignored "
+                f"(the model's inputs: {expected})",
+                path,
+            )
         params = {}
         for pname, p in wanted.items():
             if pname not in given:
                 self.log.add(
-                    f"parameter {pname!r} of brdf model {name!r} missing; default {p.default} used",
+                    f"parameter {pname!r} (inputs:{param_to_input(pname)}) of brdf model "
+                    f"{name!r} missing; default {p.default} used",
                     path,
                 )
                 params[pname] = np.full(p.shape, p.default, dtype=np.float32)

@@ -13,7 +13,9 @@ import numpy as np
 import pytest
 from conftest import shared_file
 
-from brdf import GGX, Lambertian, Sum
+from brdf import GGX, Lambertian, Sum, get_model, model_names
+from fitting.result import FitResult
+from fitting.usd_export import input_to_param, param_to_input, write_material_layer
 from renderer import shapes
 from renderer.blackbody import blackbody_rgb
 from renderer.usd import StageError, load_stage
@@ -904,6 +906,114 @@ def test_materials(tmp_path):
             jax.tree.leaves(record.model), jax.tree.leaves(stacked), strict=True
         ):
             np.testing.assert_array_equal(np.asarray(theirs)[slot_of[index]], np.asarray(mine))
+
+
+# Fitted layers (fitting.usd_export) bound by the loader: the names of the inputs, both ways.
+FITTED_PARAMS = {
+    "blinn-phong+lambert": {
+        "blinn-phong.ks": [0.3, 0.2, 0.1],
+        "blinn-phong.exponent": 45.0,
+        "lambert.albedo": [0.5, 0.4, 0.3],
+    },
+    "ggx-aniso+lambert": {
+        "ggx-aniso.alpha_u": 0.1,
+        "ggx-aniso.alpha_v": 0.3,
+        "ggx-aniso.f0": [0.9, 0.6, 0.3],
+        "lambert.albedo": [0.2, 0.2, 0.2],
+    },
+    "ggx-conductor": {"alpha": 0.2, "reflectivity": [0.9, 0.7, 0.4], "edge_tint": 0.8},
+}
+
+FITTED_SCENE = """\
+def Scope "Materials" (
+    prepend references = @fitted.usda@
+)
+{
+}
+
+def Cube "c" (
+    prepend apiSchemas = ["MaterialBindingAPI"]
+)
+{
+    rel material:binding = </Materials/fit>
+}
+"""
+
+
+def fit_result(model, params):
+    return FitResult(
+        model=model, params=params, losses={"log": 0.0}, loss="log", solver="lm",
+        iterations=1, status="successful", converged=True, time_compile=0.0, time_run=0.0,
+        on_bound=[], uncertainty={}, flags=[], num_samples=1, starts=1,
+    )
+
+
+def test_input_names_are_valid_and_reversible():
+    from pxr import Sdf
+
+    for lobe in model_names():
+        for p in get_model(lobe).params:
+            for name in (p.name, f"{lobe}.{p.name}"):
+                usd = param_to_input(name)
+                assert Sdf.Path.IsValidNamespacedIdentifier("inputs:" + usd), usd
+                assert input_to_param("inputs:" + usd) == input_to_param(usd) == name
+    assert param_to_input("blinn-phong.ks") == "blinn_phong:ks"
+    assert param_to_input("ggx-conductor.edge_tint") == "ggx_conductor:edge_tint"
+    for bad in ("my_lobe.ks", "lambert.albedo-x", "ggx.f0 "):
+        with pytest.raises(ValueError, match="USD input name"):
+            param_to_input(bad)
+
+
+@pytest.mark.parametrize("model", list(FITTED_PARAMS))
+def test_fitted_layer_round_trip(tmp_path, model):
+    params = FITTED_PARAMS[model]
+    write_material_layer({"fit": fit_result(model, params)}, tmp_path / "fitted.usda")
+    text = (tmp_path / "fitted.usda").read_text()
+    assert f'info:id = "brdf:{model}"' in text
+    scene, warnings = load_stage(write(tmp_path, FITTED_SCENE))
+    assert not [w for w in warnings if "/Materials" in w], warnings
+    (record,) = set(material_of(scene, "/c"))
+    assert record.source == f"brdf:{model}"
+    spec = get_model(model)
+    expected = spec(**{p.name: np.broadcast_to(params[p.name], p.shape) for p in spec.params})
+    v = np.random.default_rng(0).normal(size=(2, 64, 3))
+    v[..., 2] = np.abs(v[..., 2]) + 0.05  # above the horizon
+    wi, wo = (v / np.linalg.norm(v, axis=-1, keepdims=True)).astype(np.float32)
+    np.testing.assert_allclose(
+        np.asarray(record.model.eval(wi, wo)), np.asarray(expected.eval(wi, wo)), rtol=1e-6
+    )
+
+
+def test_unknown_input_of_a_fitted_shader_names_the_expected_inputs(tmp_path):
+    text = """\
+    def Material "m"
+    {
+        token outputs:surface.connect = </m/s.outputs:surface>
+        def Shader "s"
+        {
+            uniform token info:id = "brdf:blinn-phong+lambert"
+            color3f inputs:blinnphong:ks = (0.3, 0.3, 0.3)
+            float inputs:blinn_phong:exponent = 30
+            color3f inputs:lambert:albedo = (0.5, 0.5, 0.5)
+            token outputs:surface
+        }
+    }
+    def Cube "c" (
+        prepend apiSchemas = ["MaterialBindingAPI"]
+    )
+    {
+        rel material:binding = </m>
+    }
+    """
+    scene, warnings = load_stage(write(tmp_path, text))
+    (line,) = warned(warnings, "unknown inputs", "/m/s")
+    assert "'inputs:blinnphong:ks'" in line
+    assert "inputs:blinn_phong:ks, inputs:blinn_phong:exponent, inputs:lambert:albedo" in line
+    (missing,) = warned(warnings, "'blinn-phong.ks' (inputs:blinn_phong:ks)", "/m/s")
+    assert "default" in missing
+    (record,) = set(material_of(scene, "/c"))
+    phong, _ = record.model.lobes
+    assert float(phong.exponent) == pytest.approx(30.0)
 
 
 # ---------------------------------------------------------------------------------------
