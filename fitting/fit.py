@@ -29,11 +29,12 @@ import jax.numpy as jnp
 import nlopt
 import numpy as np
 import optimistix as optx
+from jax.experimental.layout import Layout, with_layout_constraint
 
 from brdf import ModelSpec
 
-from .lm import levenberg_marquardt, linearize
-from .losses import LOSSES, all_losses, residuals
+from .lm import Normal, levenberg_marquardt, normal_equations
+from .losses import LOSSES, all_losses, loss_weights, transform, weighted_residuals
 from .parametrize import Parametrization
 from .result import FitResult
 from .solvers import NLOPT_RESULTS, optimistix_solver, result_code, result_name, solver_info
@@ -44,6 +45,9 @@ if TYPE_CHECKING:
 START_LOGIT_SPAN = 3.0  # random starts draw logistic coordinates from [-3, 3]
 NLOPT_MAXEVAL = 2000
 RESCUE_ROUNDS = 3  # at most this many second rounds for parameters stuck on a bound
+COARSE_MIN_SAMPLES = 2048  # the coarse phase's subsample keeps at least this many samples
+COARSE_FTOL = 1e-4  # relative tolerance of the coarse phase (the fine phase converges fully)
+VECTOR_SAMPLES = 8192  # solves are vectorised side by side until they hold this many samples
 
 
 class FitData(NamedTuple):
@@ -111,27 +115,71 @@ def initial_points(param: Parametrization, starts: int, seed: int, init: dict | 
 # -------------------------------------------------------------------------------------------
 
 
+_SOA = Layout(major_to_minor=(1, 0))
+
+
+def _model_values(param: Parametrization, y, wi, wo):
+    """The model's values `(N, 3)` at the samples, evaluated in component-major memory order.
+
+    XLA:CPU keeps `(N, 3)` arrays row-major, so every `v[..., k]` the model takes is a
+    stride-3 access and the fused loops stay scalar. Constraining the directions and the
+    result to component-major layout (each component contiguous) lets the loops vectorise:
+    the residuals and their Jacobian take about half the time (`benchmarks/bench_fit.py`).
+    """
+    wi = with_layout_constraint(wi, _SOA)
+    wo = with_layout_constraint(wo, _SOA)
+    return with_layout_constraint(param.build(y).eval(wi, wo), _SOA)
+
+
+class LossData(NamedTuple):
+    """One sample set prepared for one loss, split into `K` chunks (leading axis): the
+    directions `wi, wo (K, N/K, 3)`, the loss-transformed data `target (K, N/K, 3)` and
+    the normalised loss weights `loss_weight (K, N/K)` (`fitting.losses.loss_weights`).
+    Chunk `k` holds samples `k, k + K, k + 2K, ...`: each chunk is a subsample of the whole."""
+
+    wi: jax.Array
+    wo: jax.Array
+    target: jax.Array
+    loss_weight: jax.Array
+
+
+def _loss_data(loss: str, data: FitData, chunks: int) -> LossData:
+    """`LossData` of one set's (unbatched) `FitData`."""
+    wi, wo, value, weight = data
+    arrays = (wi, wo, transform(loss, value, wi[:, 2]), loss_weights(loss, value, weight))
+
+    def split(a):
+        return jnp.swapaxes(a.reshape((a.shape[0] // chunks, chunks) + a.shape[1:]), 0, 1)
+
+    return LossData(*map(split, arrays))
+
+
 def _residual_fn(param: Parametrization, loss: str):
-    def fn(y, data):
-        wi, wo, value, weight = data
-        model_value = param.build(y).eval(wi, wo)
-        return residuals(loss, model_value, value, wi[:, 2], weight)
+    """Residuals `(y, chunk) -> (n * 3,)` of one `LossData` chunk."""
+    def fn(y, chunk: LossData):
+        model_value = _model_values(param, y, chunk.wi, chunk.wo)
+        return weighted_residuals(transform(loss, model_value, chunk.wi[:, 2]), chunk.target,
+                                  chunk.loss_weight)
 
     return fn
 
 
-def _diagnostics(param: Parametrization, loss: str, y, data):
-    """All losses, and the Jacobian-based uncertainty and rank, at the optimum `y`."""
+def _every_chunk(fn):
+    """Residuals of every chunk of a `LossData`, concatenated."""
+    return lambda y, chunks: jax.vmap(fn, in_axes=(None, 0))(y, chunks).ravel()
+
+
+def _diagnostics(param: Parametrization, y, normal: Normal, data: FitData):
+    """All losses, and the Jacobian-based uncertainty and rank, at the optimum `y` whose
+    normal equations (on every sample) are `normal`."""
     wi, wo, value, weight = data
-    r, jac = linearize(_residual_fn(param, loss), y, data)
-    jtj = jac.T @ jac
-    evals, evecs = jnp.linalg.eigh(jtj)
+    evals, evecs = jnp.linalg.eigh(normal.jtj)
     null = evals <= 1e-7 * jnp.maximum(jnp.max(evals), 1e-30)
     inv_evals = jnp.where(null, 0.0, 1.0 / jnp.where(null, 1.0, evals))
     var_y = jnp.sum(evecs**2 * inv_evals[None, :], axis=1)
     undetermined = jnp.any(null[None, :] & (jnp.abs(evecs) > 1e-3), axis=1)
     n_eff = 3.0 * jnp.sum(weight > 0)
-    s2 = jnp.sum(r * r) / jnp.maximum(n_eff - y.shape[0], 1.0)
+    s2 = normal.cost / jnp.maximum(n_eff - y.shape[0], 1.0)
 
     def flat_natural(z):
         return jnp.concatenate([jnp.ravel(v) for v in param.unpack(z).values()])
@@ -139,50 +187,88 @@ def _diagnostics(param: Parametrization, loss: str, y, data):
     dx_dy = jnp.diag(jax.jacfwd(flat_natural)(y))
     sigma = jnp.abs(dx_dy) * jnp.sqrt(s2 * var_y)
     sigma = jnp.where(undetermined, jnp.inf, sigma)
-    model_value = param.build(y).eval(wi, wo)
+    model_value = _model_values(param, y, wi, wo)
     losses = all_losses(model_value, value, wi[:, 2], weight)
     return losses, sigma, jnp.sum(~null)
 
 
-def _local_solve(fn, solver_name: str, max_steps: int):
-    """`(y0, data) -> (y, steps, result code)` for a JAX or optimistix solver name."""
+def _local_solve(fn, solver_name: str, max_steps: int, coarse: bool):
+    """`(y0, chunks) -> (y, steps, result code, Normal at y)` for a JAX or optimistix solver
+    name, with a coarse phase on the first chunk when `coarse` (see `fitting.lm`)."""
     if solver_name == "lm":
-        return lambda y0, data: levenberg_marquardt(fn, y0, data, max_steps=max_steps)
-    solver = optimistix_solver(solver_name)
+        return lambda y0, chunks: levenberg_marquardt(fn, y0, chunks, coarse=coarse,
+                                                      max_steps=max_steps)
+    every = _every_chunk(fn)
+    fine_solver = optimistix_solver(solver_name)
+    coarse_solver = optimistix_solver(solver_name, rtol=COARSE_FTOL)
 
-    def solve(y0, data):
-        sol = optx.least_squares(fn, solver, y0, args=data, max_steps=max_steps, throw=False)
+    def run(solver, y0, chunks):
+        sol = optx.least_squares(every, solver, y0, args=chunks, max_steps=max_steps,
+                                 throw=False)
         return sol.value, sol.stats["num_steps"], result_code(sol.result)
+
+    def solve(y0, chunks):
+        steps0 = 0
+        if coarse:
+            first = jax.tree_util.tree_map(lambda a: a[:1], chunks)
+            y0, steps0, _ = run(coarse_solver, y0, first)
+        y, steps, code = run(fine_solver, y0, chunks)
+        count = jax.tree_util.tree_leaves(chunks)[0].shape[0]
+        return y, steps + steps0, code, normal_equations(fn, y, chunks, count)
 
     return solve
 
 
-def _make_lsq(param: Parametrization, loss: str, solver_name: str, max_steps: int):
+def coarse_stride(size: int) -> int:
+    """Chunk count `K` for a padded size: the coarse phase runs on every `K`-th sample, `K`
+    the largest power of two that leaves it `COARSE_MIN_SAMPLES` (1: no coarse phase)."""
+    k = 1
+    while size % (2 * k) == 0 and size // (2 * k) >= COARSE_MIN_SAMPLES:
+        k *= 2
+    return k
+
+
+def lanes_for(size: int, count: int) -> int:
+    """How many solves of `size` samples run side by side (vectorised) in a batched map:
+    enough to give the vector loops `VECTOR_SAMPLES` samples, at most `count`; larger
+    problems run one after the other, each to its own convergence."""
+    return max(1, min(count, VECTOR_SAMPLES // size))
+
+
+def _make_lsq(param: Parametrization, loss: str, solver_name: str, max_steps: int,
+              chunks: int):
+    """The compiled batched solve `(y0s (B, S, P), FitData) -> outputs`, `S` starts."""
     fn = _residual_fn(param, loss)
-    solve = _local_solve(fn, solver_name, max_steps)
+    solve = _local_solve(fn, solver_name, max_steps, coarse=chunks > 1)
 
-    def one_start(y0, data):
-        y, steps, code = solve(y0, data)
-        r = fn(y, data)
-        obj = jnp.sum(r * r)
-        finite = jnp.all(jnp.isfinite(y)) & jnp.isfinite(obj)
-        return y, jnp.where(finite, obj, jnp.inf), steps, code
+    def one_start(y0, prepared):
+        y, steps, code, normal = solve(y0, prepared)
+        finite = jnp.all(jnp.isfinite(y)) & jnp.isfinite(normal.cost)
+        return y, jnp.where(finite, normal.cost, jnp.inf), steps, code, normal
 
-    def one_set(y0s, data):
-        ys, objs, steps, codes = jax.vmap(one_start, in_axes=(0, None))(y0s, data)
+    def one_set(args):
+        y0s, data = args
+        prepared = _loss_data(loss, data, chunks)
+        size = data.weight.shape[0]
+        ys, objs, steps, codes, normals = jax.lax.map(
+            lambda y0: one_start(y0, prepared), y0s, batch_size=lanes_for(size, y0s.shape[0]))
         best = jnp.argmin(objs)
-        y = ys[best]
-        losses, sigma, rank = _diagnostics(param, loss, y, data)
-        return y, objs[best], steps[best], codes[best], losses, sigma, rank
+        normal = jax.tree_util.tree_map(lambda a: a[best], normals)
+        losses, sigma, rank = _diagnostics(param, ys[best], normal, data)
+        return ys[best], objs[best], steps[best], codes[best], losses, sigma, rank
 
-    return jax.jit(jax.vmap(one_set))
+    def all_sets(y0s, data):
+        lanes = lanes_for(data.weight.shape[1] * y0s.shape[1], y0s.shape[0])
+        return jax.lax.map(one_set, (y0s, data), batch_size=lanes)
+
+    return jax.jit(all_sets)
 
 
 def _make_objective(param: Parametrization, loss: str):
-    fn = _residual_fn(param, loss)
+    every = _every_chunk(_residual_fn(param, loss))
 
     def objective(y, data):
-        r = fn(y, data)
+        r = every(y, _loss_data(loss, data, 1))
         return jnp.sum(r * r)
 
     return jax.jit(jax.value_and_grad(objective))
@@ -228,6 +314,7 @@ def fit_batch(
     max_steps: int = 256,
     init: dict | None = None,
     size: int | None = None,
+    coarse: int | None = None,
 ) -> list[FitResult]:
     """Fit `model` to every sample set in one compiled, batched solve.
 
@@ -242,6 +329,10 @@ def fit_batch(
     - `max_steps`: step limit of the optimistix solvers.
     - `init`: natural parameter values for the first start (defaults: the model's).
     - `size`: padded sample count (default `size_class` of the largest set).
+    - `coarse`: the JAX and optimistix solvers first converge loosely on every `coarse`-th
+      sample, then fully on all of them (the fine phase's criteria decide convergence, so
+      the result is that of the full data). Default `coarse_stride(size)`; 1 turns it off;
+      it must divide `size`.
 
     **Returns:** one `FitResult` per sample set, in order.
     """
@@ -259,9 +350,14 @@ def fit_batch(
 
     if info.library in ("jax", "optimistix"):
         y0s = jnp.broadcast_to(jnp.asarray(y0), (batch,) + y0.shape)
-        out, t_compile, t_run = _run_lsq(param, loss, solver, max_steps, y0s, data)
+        coarse = coarse_stride(size) if coarse is None else coarse
+        if coarse < 1 or size % coarse:
+            raise ValueError(f"coarse = {coarse} must be a positive divisor of the padded "
+                             f"sample count {size}")
+        out, t_compile, t_run = _run_lsq(param, loss, solver, max_steps, y0s, data, coarse)
         for _ in range(RESCUE_ROUNDS):
-            out, t_rescue = _rescue_saturated(param, loss, solver, max_steps, y0, data, out)
+            out, t_rescue = _rescue_saturated(param, loss, solver, max_steps, y0, data, out,
+                                              coarse)
             t_run += t_rescue
         evals = np.zeros(batch, dtype=int)
         statuses = [result_name(int(c)) for c in out[3]]
@@ -281,16 +377,16 @@ def fit_batch(
     return results
 
 
-def _run_lsq(param, loss, solver, max_steps, y0s, data):
-    key = ("lsq", param.spec.name, loss, solver, max_steps, y0s.shape, data.wi.shape)
+def _run_lsq(param, loss, solver, max_steps, y0s, data, coarse=1):
+    key = ("lsq", param.spec.name, loss, solver, max_steps, coarse, y0s.shape, data.wi.shape)
     compiled, t_compile = _compiled(
-        key, lambda: _make_lsq(param, loss, solver, max_steps), y0s, data)
+        key, lambda: _make_lsq(param, loss, solver, max_steps, coarse), y0s, data)
     t0 = time.perf_counter()
     out = jax.block_until_ready(compiled(y0s, data))
     return out, t_compile, time.perf_counter() - t0
 
 
-def _rescue_saturated(param, loss, solver, max_steps, y0, data, out):
+def _rescue_saturated(param, loss, solver, max_steps, y0, data, out, coarse):
     """A second round for sets whose best result has a parameter on a bound.
 
     A logistic or log coordinate that runs off to a bound has a vanishing gradient, so a
@@ -308,7 +404,8 @@ def _rescue_saturated(param, loss, solver, max_steps, y0, data, out):
         return out, 0.0
     y0 = y0[rng.permutation(len(y0))]
     y_new = np.where(saturated[:, None, :], y0[None, :, :], y_best[:, None, :])
-    second, _, t_run = _run_lsq(param, loss, solver, max_steps, jnp.asarray(y_new), data)
+    second, _, t_run = _run_lsq(param, loss, solver, max_steps, jnp.asarray(y_new), data,
+                                coarse)
     better = np.asarray(second[1]) < np.asarray(out[1])
 
     def merge(a, b):

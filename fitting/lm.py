@@ -3,15 +3,30 @@
 Madsen, Nielsen & Tingleff (2004), "Methods for non-linear least squares problems",
 algorithm 3.16, with Marquardt's diagonal scaling: each step solves
 `(JᵀJ + μ D) h = -Jᵀr`, `D = diag(JᵀJ)` (floored), the gain ratio `ρ` updates `μ` by
-Nielsen's rule. The residuals and the Jacobian come from one `jax.linearize` and a `vmap` of
-its JVP over the `P` unit vectors (forward mode: `P` is small, the residual count large).
+Nielsen's rule.
+
+**Chunked normal equations.** The samples come as `K` chunks (a leading axis); each
+evaluation accumulates `Σr²`, `JᵀJ` and `Jᵀr` over chunks, each chunk's residuals and
+Jacobian from one `jax.linearize` and a `vmap` of its JVP over the `P` unit vectors (forward
+mode: `P` is small, the residual count large). The `(M, P)` Jacobian is never stored whole.
+
+**Coarse phase.** With `coarse=True` the solve first converges, to `coarse_ftol`, on the
+first chunk alone (the caller makes it a representative subsample: every `K`-th sample),
+then re-evaluates at that point on every chunk and converges fully there. Far from the
+optimum, where most steps are taken, a step then costs `1/K` of a full one; the result is
+that of the full data, whose tests end the solve. One loop runs both phases, so the
+chunk's code is compiled once.
 
 Why not only optimistix' `LevenbergMarquardt`? On our problems (P <= 7, 60,000 residuals)
 it needs several times more steps and work per step (it solves the augmented QR system and
 counts rejected steps) — see `benchmarks/bench_fit.py`. Both are offered (`lm`, `optx-lm`).
 
-Stops when both the actual and the predicted relative decrease of `Σr²` over an accepted
-step are below `ftol` (MINPACK's test), the step is below `xtol · (|y| + xtol)`, the gradient's max-norm is below `gtol`, or after `max_steps`.
+Stops when both the actual decrease of `Σr²` (in absolute value: round-off may make it
+slightly negative) and the predicted one, relative to `Σr²`, are below `ftol` (MINPACK's
+test), the step is below `xtol · (|y| + xtol)`, the gradient's max-norm is below `gtol`, or
+after `max_steps`. The default `ftol = 1e-6` is about 8 float32 ulps: a float32 sum of
+10⁴-10⁵ squares is not more accurate than that, so a tighter test only spends steps on
+round-off.
 """
 
 from __future__ import annotations
@@ -24,16 +39,23 @@ import jax.numpy as jnp
 CONVERGED, MAX_STEPS = 0, 1
 
 
-class LMState(NamedTuple):
-    y: jax.Array
-    r: jax.Array
+class Normal(NamedTuple):
+    """The Gauss-Newton quantities at one point: `Σr²`, `JᵀJ (P, P)` and `Jᵀr (P,)`."""
+
     cost: jax.Array
     jtj: jax.Array
     g: jax.Array
+
+
+class LMState(NamedTuple):
+    y: jax.Array
+    normal: Normal
     mu: jax.Array
     nu: jax.Array
     step: jax.Array
     done: jax.Array
+    fine: jax.Array  # the normal equations cover every chunk (else only the first)
+    refresh: jax.Array  # the coarse phase has just ended: re-evaluate on every chunk
 
 
 def linearize(fn, y, args):
@@ -43,50 +65,82 @@ def linearize(fn, y, args):
     return r, jac
 
 
-def levenberg_marquardt(fn, y0, args, *, max_steps=200, ftol=1e-7, xtol=1e-7, gtol=1e-12,
-                        tau=1e-3):
-    """Minimise `Σ fn(y, args)²` from `y0`.
+def normal_equations(fn, y, chunks, count) -> Normal:
+    """`Normal` of the residuals `fn(y, chunk)` summed over the first `count` chunks
+    (`chunks`: a pytree of arrays with a leading chunk axis; `count` may be traced)."""
+    size = y.shape[0]
 
-    **Returns:** `(y, num_steps, code)`, `code` 0 when a tolerance was met, 1 at `max_steps`.
-    Non-finite trial points are rejected like uphill steps, so `y` stays finite.
+    def add(i, acc):
+        chunk = jax.tree_util.tree_map(lambda a: a[i], chunks)
+        r, jac = linearize(fn, y, chunk)
+        return Normal(acc.cost + r @ r, acc.jtj + jac.T @ jac, acc.g + jac.T @ r)
+
+    zero = Normal(jnp.zeros((), y.dtype), jnp.zeros((size, size), y.dtype),
+                  jnp.zeros(size, y.dtype))
+    return jax.lax.fori_loop(0, count, add, zero)
+
+
+def levenberg_marquardt(fn, y0, chunks, *, coarse=False, max_steps=200, ftol=1e-6,
+                        coarse_ftol=1e-4, xtol=1e-7, gtol=1e-12, tau=1e-3):
+    """Minimise `Σ_k Σ fn(y, chunk_k)²` from `y0`.
+
+    **Returns:** `(y, num_steps, code, normal)`: `code` 0 when a tolerance was met, 1 at
+    `max_steps`; `normal` the `Normal` of every chunk at `y`. Non-finite trial points are
+    rejected like uphill steps, so `y` stays finite. `num_steps` counts the steps of both
+    phases (not the evaluations at `y0` and at the phase change); the coarse phase takes
+    at most half of `max_steps`.
     """
-    r, jac = linearize(fn, y0, args)
-    jtj = jac.T @ jac
+    num_chunks = jax.tree_util.tree_leaves(chunks)[0].shape[0]
+    coarse = coarse and num_chunks > 1
+    size = y0.shape[0]
+    # The first iteration only evaluates at `y0` (a "refresh", like the one that ends the
+    # coarse phase), so that the loop holds the one copy of the chunk's code.
+    unset = Normal(jnp.asarray(jnp.inf, y0.dtype), jnp.eye(size, dtype=y0.dtype),
+                   jnp.zeros(size, y0.dtype))
     state = LMState(
-        y=y0, r=r, cost=jnp.sum(r * r), jtj=jtj, g=jac.T @ r,
-        mu=tau * jnp.max(jnp.diag(jtj)), nu=jnp.asarray(2.0, y0.dtype),
-        step=jnp.asarray(0), done=jnp.asarray(False),
+        y=y0, normal=unset, mu=jnp.asarray(0.0, y0.dtype), nu=jnp.asarray(2.0, y0.dtype),
+        step=jnp.asarray(0), done=jnp.asarray(False), fine=jnp.asarray(not coarse),
+        refresh=jnp.asarray(True),
     )
-    eye = jnp.eye(y0.shape[0], dtype=y0.dtype)
+    eye = jnp.eye(size, dtype=y0.dtype)
 
     def cond(s):
-        return (~s.done) & (s.step < max_steps)
+        return ((~s.done) & (s.step < max_steps)) | s.refresh
 
     def body(s):
-        d = jnp.maximum(jnp.diag(s.jtj), 1e-12 * jnp.max(jnp.diag(s.jtj)) + 1e-30)
-        h = jnp.linalg.solve(s.jtj + s.mu * d * eye, -s.g)
+        old = s.normal
+        d = jnp.maximum(jnp.diag(old.jtj), 1e-12 * jnp.max(jnp.diag(old.jtj)) + 1e-30)
+        h = jnp.linalg.solve(old.jtj + s.mu * d * eye, -old.g)
+        h = jnp.where(s.refresh, 0.0, h)
         small_step = jnp.linalg.norm(h) <= xtol * (jnp.linalg.norm(s.y) + xtol)
         y_new = s.y + h
-        r_new, jac_new = linearize(fn, y_new, args)
-        cost_new = jnp.sum(r_new * r_new)
-        predicted = jnp.dot(h, s.mu * d * h - s.g)  # 2 (L(0) - L(h)) of the MNT gain ratio
-        rho = (s.cost - cost_new) / jnp.where(predicted > 0, predicted, 1e-30)
-        accept = jnp.isfinite(cost_new) & (cost_new < s.cost) & jnp.all(jnp.isfinite(h))
-        jtj_new = jac_new.T @ jac_new
-        g_new = jac_new.T @ r_new
-        rel_drop = (s.cost - cost_new) / jnp.maximum(s.cost, 1e-30)
+        new = normal_equations(fn, y_new, chunks, jnp.where(s.fine, num_chunks, 1))
+        predicted = jnp.dot(h, s.mu * d * h - old.g)  # 2 (L(0) - L(h)) of the MNT gain ratio
+        rho = (old.cost - new.cost) / jnp.where(predicted > 0, predicted, 1e-30)
+        downhill = jnp.isfinite(new.cost) & (new.cost < old.cost) & jnp.all(jnp.isfinite(h))
+        accept = s.refresh | downhill
+        rel_drop = (old.cost - new.cost) / jnp.maximum(old.cost, 1e-30)
+        rel_predicted = predicted / jnp.maximum(old.cost, 1e-30)
+        tol = jnp.where(s.fine, ftol, coarse_ftol)
+        # MINPACK's test takes |actual| decrease: a step that round-off turns uphill ends
+        # the solve rather than being retried with ever larger damping until it is tiny.
+        flat = (jnp.abs(rel_drop) < tol) & (rel_predicted < tol) & jnp.isfinite(new.cost)
+        gradient_small = accept & (jnp.max(jnp.abs(new.g)) < gtol)
+        converged = (~s.refresh) & (small_step | flat | gradient_small | (old.cost == 0))
+        # the coarse phase ends on convergence or at half the step budget
+        switch = (~s.fine) & (converged | (s.step + 1 >= max_steps // 2))
         mu_acc = s.mu * jnp.maximum(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
-        rel_predicted = predicted / jnp.maximum(s.cost, 1e-30)
-        converged = small_step | (accept & (
-            ((rel_drop < ftol) & (rel_predicted < ftol)) | (jnp.max(jnp.abs(g_new)) < gtol)))
+        mu = jnp.where(s.refresh, s.mu, jnp.where(accept, mu_acc, s.mu * s.nu))
+        first = s.refresh & ~jnp.isfinite(old.cost)  # the evaluation at `y0`
+        mu = jnp.where(first, tau * jnp.max(jnp.diag(new.jtj)), mu)
         pick = lambda a, b: jnp.where(accept, a, b)  # noqa: E731
         return LMState(
-            y=pick(y_new, s.y), r=pick(r_new, s.r), cost=pick(cost_new, s.cost),
-            jtj=pick(jtj_new, s.jtj), g=pick(g_new, s.g),
-            mu=pick(mu_acc, s.mu * s.nu), nu=pick(jnp.asarray(2.0, s.nu.dtype), 2.0 * s.nu),
-            step=s.step + 1, done=converged | (s.cost == 0),
+            y=pick(y_new, s.y), normal=jax.tree_util.tree_map(pick, new, old), mu=mu,
+            nu=pick(jnp.asarray(2.0, s.nu.dtype), 2.0 * s.nu),
+            step=s.step + (~s.refresh), done=converged & s.fine, fine=s.fine | switch,
+            refresh=switch,
         )
 
     final = jax.lax.while_loop(cond, body, state)
     code = jnp.where(final.done, CONVERGED, MAX_STEPS)
-    return final.y, final.step, code
+    return final.y, final.step, code, final.normal

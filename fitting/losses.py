@@ -28,8 +28,12 @@ def _cbrt(x):
     return jnp.where(ok, jnp.cbrt(jnp.where(ok, x, 1.0)), x * 1e8)
 
 
-def _transform(name: str, f, cos_i):
+def transform(name: str, f, cos_i):
+    """The loss' transform of BRDF values `f (N, 3)` at samples with `cos θi = cos_i (N,)`:
+    the quantity whose weighted squared differences the loss sums (`rel`: `f` itself)."""
     c = cos_i[..., None]
+    if name == "rel":
+        return f
     if name == "l2cos":
         return f * c
     if name == "log":
@@ -39,16 +43,26 @@ def _transform(name: str, f, cos_i):
     raise ValueError(f"unknown loss {name!r}; known: {', '.join(LOSSES)}")
 
 
+def loss_weights(name: str, data_value, weight):
+    """Per-sample weights `(N,)` with the loss' normalisation folded in, so that
+    `loss = Σ_j Σ_channels w'_j (T(m) - T(d))²`: `w / (3 Σ w)`, or `w / Σ w d²` for `rel`."""
+    if name == "rel":
+        total = jnp.sum(weight[:, None] * data_value**2)
+    else:
+        total = 3.0 * jnp.sum(weight)
+    return weight / jnp.maximum(total, 1e-30)
+
+
+def weighted_residuals(model_t, data_t, loss_weight):
+    """Residual vector `(N * 3,)` from transformed model and data values and `loss_weights`."""
+    return ((model_t - data_t) * jnp.sqrt(loss_weight)[:, None]).ravel()
+
+
 def residuals(name: str, model_value, data_value, cos_i, weight):
     """Residual vector `(N * 3,)` whose squared norm is the loss `name`."""
-    if name == "rel":
-        scale = jnp.sqrt(jnp.sum(weight[:, None] * data_value**2))
-        r = (model_value - data_value) * (jnp.sqrt(weight)[:, None] / jnp.maximum(scale, 1e-30))
-        return r.ravel()
-    g_m = _transform(name, model_value, cos_i)
-    g_d = _transform(name, data_value, cos_i)
-    norm = jnp.sqrt(3.0 * jnp.maximum(jnp.sum(weight), 1e-30))
-    return ((g_m - g_d) * (jnp.sqrt(weight)[:, None] / norm)).ravel()
+    return weighted_residuals(transform(name, model_value, cos_i),
+                              transform(name, data_value, cos_i),
+                              loss_weights(name, data_value, weight))
 
 
 def loss(name: str, model_value, data_value, cos_i, weight):

@@ -66,16 +66,13 @@ def solver_info(name: str) -> SolverInfo:
         raise ValueError(f"unknown solver {name!r}; known: {', '.join(SOLVERS)}") from None
 
 
-def optimistix_solver(name: str):
-    """A fresh optimistix solver object for an optimistix solver name."""
-    if name == "optx-lm":
-        return optx.LevenbergMarquardt(rtol=RTOL, atol=ATOL)
-    if name == "dogleg":
-        return optx.Dogleg(rtol=RTOL, atol=ATOL)
-    if name == "gauss-newton":
-        return optx.GaussNewton(rtol=RTOL, atol=ATOL)
-    if name == "bfgs":
-        return optx.BFGS(rtol=RTOL, atol=ATOL)
+def optimistix_solver(name: str, rtol: float | None = None):
+    """A fresh optimistix solver object for an optimistix solver name (relative tolerance
+    `rtol`, default `RTOL`)."""
+    classes = {"optx-lm": optx.LevenbergMarquardt, "dogleg": optx.Dogleg,
+               "gauss-newton": optx.GaussNewton, "bfgs": optx.BFGS}
+    if name in classes:
+        return classes[name](rtol=RTOL if rtol is None else rtol, atol=ATOL)
     raise ValueError(f"{name!r} is not an optimistix solver")
 
 
