@@ -8,6 +8,7 @@
   Fresnel and separable masking), else our model wrapped as a Python BSDF (`wrap`).
 - `wrap(model)` / the registered plugin `"jax_brdf"`: any of our models as a Mitsuba BSDF.
 - `eval_bsdf(bsdf, wi, wo)`: any Mitsuba BSDF evaluated on direction pairs in our convention.
+- `vector3(arr)`: an `(N, 3)` NumPy array as a Mitsuba `Vector3f` (vectorised variants).
 
 **The cosine, in one place.** Mitsuba's `BSDF.eval(ctx, si, wo)` returns `f · cos θ` of its
 `wo` argument, the light side, while `si.wi` is the viewer side. So our `wi` is Mitsuba's `wo`
@@ -122,9 +123,22 @@ def to_mitsuba(model: AbstractBRDF):
 # --------------------------------------------------------------------------------------
 
 
+def vector3(arr):
+    """A Mitsuba `Vector3f` of an `(N, 3)` array, as float32 (a vectorised variant's
+    `Vector3f` holds one Dr.Jit array per coordinate)."""
+    return _columns(mitsuba().Vector3f, arr)
+
+
+def _columns(cls, arr):
+    """`cls` (`Vector3f`, `Color3f`) built from the three columns of an `(N, 3)` array."""
+    mi = mitsuba()
+    arr = np.asarray(arr, dtype=np.float32)
+    return cls(*[mi.Float(np.ascontiguousarray(arr[:, i])) for i in range(3)])
+
+
 def _local_interaction(mi, wo: np.ndarray):
     si = mi.SurfaceInteraction3f()
-    si.wi = mi.Vector3f(*[mi.Float(np.ascontiguousarray(wo[:, i])) for i in range(3)])
+    si.wi = vector3(wo)
     return si
 
 
@@ -167,8 +181,7 @@ def eval_bsdf(bsdf, wi, wo) -> tuple[np.ndarray, np.ndarray]:
         pdf = np.array([o[1] for o in out], dtype=np.float32)
     else:
         si = _local_interaction(mi, wo)
-        mi_wo = mi.Vector3f(*[mi.Float(np.ascontiguousarray(wi[:, i])) for i in range(3)])
-        value, pdf = bsdf.eval_pdf(ctx, si, mi_wo)
+        value, pdf = bsdf.eval_pdf(ctx, si, vector3(wi))
         value = np.array(value, dtype=np.float32).T.reshape(-1, 3)
         pdf = np.array(pdf, dtype=np.float32).reshape(-1)
     cos_i = wi[:, 2]
@@ -218,14 +231,6 @@ def _padded_call(fn, model, *arrays):
     padded = [np.pad(a, ((0, size - n), (0, 0)), constant_values=0.5) for a in arrays]
     out = fn(model, *[jnp.asarray(p) for p in padded])
     return jax.tree_util.tree_map(lambda x: np.asarray(x)[:n], out)
-
-
-def _vector(mi, arr: np.ndarray):
-    return mi.Vector3f(*[mi.Float(np.ascontiguousarray(arr[:, i])) for i in range(3)])
-
-
-def _color(mi, arr: np.ndarray):
-    return mi.Color3f(*[mi.Float(np.ascontiguousarray(arr[:, i])) for i in range(3)])
 
 
 @functools.cache
@@ -292,10 +297,10 @@ def _wrapper_class():
             return float(arr[0]) if self._scalar() else mi.Float(np.ascontiguousarray(arr))
 
         def _vector(self, arr):
-            return mi.Vector3f(*map(float, arr[0])) if self._scalar() else _vector(mi, arr)
+            return mi.Vector3f(*map(float, arr[0])) if self._scalar() else vector3(arr)
 
         def _color(self, arr):
-            return mi.Color3f(*map(float, arr[0])) if self._scalar() else _color(mi, arr)
+            return mi.Color3f(*map(float, arr[0])) if self._scalar() else _columns(mi.Color3f, arr)
 
         def to_string(self):
             return f"JaxBSDF[{type(self.model).__name__}]"

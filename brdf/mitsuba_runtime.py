@@ -6,11 +6,13 @@ or newer (LLVM 14 and 15 crash with "Cannot select ... fminimum"). Before Mitsub
 points to one), sets `DRJIT_LIBLLVM_PATH`, and selects `llvm_ad_rgb`. When none is installed
 it falls back to `scalar_rgb` and warns once. `BRDF_MITSUBA_VARIANT` overrides the choice.
 
-Every other module gets Mitsuba through `mitsuba()`, never by `import mitsuba`.
+Every other module gets Mitsuba through `mitsuba()`, never by `import mitsuba`, and switches
+Dr.Jit to its evaluated mode through `evaluated_mode` (what Python BSDFs need).
 """
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import glob
 import os
@@ -83,3 +85,24 @@ def variant() -> str:
 def is_vectorized() -> bool:
     """Whether the variant evaluates whole arrays at once (the JIT variants)."""
     return not variant().startswith("scalar")
+
+
+def evaluated_mode(active: bool) -> contextlib.ExitStack:
+    """A context in which Dr.Jit runs loops, calls and conditionals evaluated (not symbolic)
+    when `active`: what Mitsuba needs to call a Python BSDF (such as `jax_brdf`) inside an
+    integrator. With `active` False it changes nothing.
+
+    ```python
+    with evaluated_mode(scene_has_python_bsdfs):
+        image = mi.render(scene, spp=64)
+    ```
+    """
+    stack = contextlib.ExitStack()
+    if active:
+        mitsuba()  # Dr.Jit only after Mitsuba has chosen the LLVM library
+        import drjit as dr
+
+        for flag in (dr.JitFlag.SymbolicLoops, dr.JitFlag.SymbolicCalls,
+                     dr.JitFlag.SymbolicConditionals):
+            stack.enter_context(dr.scoped_set_flag(flag, False))
+    return stack

@@ -1,7 +1,8 @@
-"""NumPy <-> Mitsuba array conversion for the vectorised (JIT) variants.
+"""Mitsuba -> NumPy array conversion for the vectorised (JIT) variants.
 
-Whole arrays go to Mitsuba in one call; the scalar variant (Mitsuba's fallback without
-libLLVM >= 16, see `brdf.mitsuba_runtime`) cannot do that, and `vectorized` says so.
+Whole arrays go to Mitsuba in one call (`brdf.mitsuba_interop.vector3` builds a `Vector3f`
+of an `(N, 3)` array); the scalar variant (Mitsuba's fallback without libLLVM >= 16, see
+`brdf.mitsuba_runtime`) cannot do that, and `vectorized` says so.
 """
 
 from __future__ import annotations
@@ -21,13 +22,6 @@ def vectorized(what: str):
             f" but Mitsuba runs {mi.variant()!r}"
         )
     return mi
-
-
-def vector3(arr: np.ndarray):
-    """A Mitsuba `Vector3f` of an `(N, 3)` array."""
-    mi = mitsuba()
-    arr = np.asarray(arr, dtype=np.float32)
-    return mi.Vector3f(*[mi.Float(np.ascontiguousarray(arr[:, i])) for i in range(3)])
 
 
 def numpy3(value) -> np.ndarray:

@@ -25,10 +25,10 @@ import math
 
 import numpy as np
 
-from brdf.mitsuba_interop import eval_bsdf
+from brdf.mitsuba_interop import eval_bsdf, vector3
 
 from . import halfdiff
-from .mi_arrays import numpy1, numpy3, vector3, vectorized
+from .mi_arrays import numpy1, numpy3, vectorized
 
 FOUR_PI2 = (2.0 * np.pi) ** 2
 PLANS = ("uniform", "gonio", "halfdiff", "specular")

@@ -40,10 +40,11 @@ random points of its footprint (independent sampler), so its relative error scal
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 
 import numpy as np
+
+from brdf.mitsuba_runtime import evaluated_mode
 
 from .mi_arrays import numpy1, numpy3, vectorized
 from .source import Source
@@ -173,21 +174,6 @@ def lit_pixels(geom: Geometry, light: np.ndarray) -> LitPixels:
     return LitPixels(index, wi, geom.wo[index], cos_i, int(partly.sum()))
 
 
-def _render_flags(source: Source):
-    """Dr.Jit's evaluated mode for Python BSDFs, which cannot run inside symbolic loops."""
-    stack = contextlib.ExitStack()
-    if source.is_python:
-        import drjit as dr  # only after `mitsuba()` has chosen the LLVM library
-
-        for flag in (
-            dr.JitFlag.SymbolicLoops,
-            dr.JitFlag.SymbolicCalls,
-            dr.JitFlag.SymbolicConditionals,
-        ):
-            stack.enter_context(dr.scoped_set_flag(flag, False))
-    return stack
-
-
 @dataclasses.dataclass(frozen=True)
 class Rig:
     """The scene of one measurement and its pixel geometry; `render(light, seed)` gives one
@@ -207,7 +193,7 @@ class Rig:
             origin=[0, 0, 0], target=target, up=[0, 1, 0]
         )
         params.update()
-        with _render_flags(self.source):
+        with evaluated_mode(self.source.is_python):
             image = mi.render(self.scene, spp=self.spp, seed=seed)
         return np.array(image, dtype=np.float32)
 

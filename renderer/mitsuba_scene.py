@@ -21,7 +21,7 @@ field of view, principal point offsets, clipping range and orientation; an `hdrf
 **BSDFs**, per material: the `mitsuba:` ground truth (`MaterialRecord.mitsuba`) where present,
 else Mitsuba's own plugin of our model (`brdf.mitsuba_interop.native_dict`), else our model
 wrapped as a Python BSDF (`brdf.mitsuba_interop.wrap`; the render then runs in Dr.Jit's
-evaluated mode, which Python BSDFs need). Double-sided triangles wrap it in `twosided`.
+evaluated mode, `brdf.mitsuba_runtime.evaluated_mode`, which Python BSDFs need). Double-sided triangles wrap it in `twosided`.
 
 **Lights** (USD lights emit along their local -Z, Mitsuba's along +Z; every mapping below
 states its frame):
@@ -46,7 +46,6 @@ reflect.
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import math
 import time
@@ -54,7 +53,7 @@ import time
 import numpy as np
 
 from brdf.mitsuba_interop import native_dict, wrap
-from brdf.mitsuba_runtime import mitsuba
+from brdf.mitsuba_runtime import evaluated_mode, mitsuba
 
 from .camera import mitsuba_perspective
 from .scene import Scene
@@ -258,19 +257,6 @@ def load_scene(scene: Scene, width: int, height: int, *, spp: int = 1,
     desc = {"type": "scene", "integrator": _integrator(integrator, max_depth),
             "sensor": _sensor(mi, scene, width, height, spp), **meshes, **_lights(mi, scene, warn)}
     return MitsubaScene(mi.load_dict(desc), wrapped, tuple(warnings))
-
-
-def evaluated_mode(active: bool):
-    """Dr.Jit's evaluated (non-symbolic) loops, calls and conditionals while `active`: what
-    Mitsuba needs to call a Python BSDF inside an integrator."""
-    stack = contextlib.ExitStack()
-    if active:
-        import drjit as dr  # after mitsuba(), which chooses the LLVM library
-
-        for flag in (dr.JitFlag.SymbolicLoops, dr.JitFlag.SymbolicCalls,
-                     dr.JitFlag.SymbolicConditionals):
-            stack.enter_context(dr.scoped_set_flag(flag, False))
-    return stack
 
 
 def render_reference(scene: Scene, width: int, height: int, spp: int, *,
