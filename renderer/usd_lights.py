@@ -14,7 +14,8 @@ light's size factor when `normalize` is on:
 | `DistantLight` | `distant` | `1` for angle 0, `π sin²θ` for `θ <= π/2`, `(2 - sin²θ) π` beyond, `θ = clamp(angle/2, 0, π)` | the angle is clipped to `[0, 360)` degrees |
 | `DomeLight`, `DomeLight_1` | `dome` | ignored | a latlong OpenEXR `texture:file` multiplies `L`; other formats are warned and rendered white; a second dome is warned and dropped |
 
-Areas are world-space, in m² (the world frame of `renderer.scene`). Every input is read
+Areas are world-space, in m² (the world frame of `renderer.scene`); a normalized light of
+zero area emits nothing (warned). Every input is read
 with `usd_util.get_input`, so both `inputs:intensity` and the older bare `intensity` work.
 
 **Shaping** (`ShapingAPI`): `shaping:cone:angle` (degrees, clipped to [0, 180]),
@@ -81,14 +82,20 @@ class LightCollector:
     def _input(self, prim, name, default):
         return get_input(prim, name, self.time, default)
 
+    def _float(self, prim, name, default: float) -> float:
+        return float(self._input(prim, name, default))
+
+    def _asset(self, prim, name) -> Sdf.AssetPath | None:
+        """The asset-path input `name`, or None when it is not set or empty."""
+        asset = self._input(prim, name, None)
+        return asset if isinstance(asset, Sdf.AssetPath) and asset.path else None
+
     def _common(self, prim) -> _Common:
-        emission = float(self._input(prim, "intensity", 1.0)) * 2.0 ** float(
-            self._input(prim, "exposure", 0.0)
-        )
+        emission = self._float(prim, "intensity", 1.0) * 2.0 ** self._float(prim, "exposure", 0.0)
         color = np.asarray(self._input(prim, "color", (1.0, 1.0, 1.0)), dtype=np.float64)
         rgb = emission * color
         if bool(self._input(prim, "enableColorTemperature", False)):
-            kelvin = float(self._input(prim, "colorTemperature", 6500.0))
+            kelvin = self._float(prim, "colorTemperature", 6500.0)
             if kelvin > 0:
                 rgb = rgb * blackbody_rgb(kelvin)
             else:
@@ -101,18 +108,17 @@ class LightCollector:
             matrix=world_matrix(prim, self.time, self.conversion),
             emission=rgb,
             normalize=bool(self._input(prim, "normalize", False)),
-            diffuse=float(self._input(prim, "diffuse", 1.0)),
-            specular=float(self._input(prim, "specular", 1.0)),
+            diffuse=self._float(prim, "diffuse", 1.0),
+            specular=self._float(prim, "specular", 1.0),
             shaping=self._shaping(prim),
         )
 
     def _shaping(self, prim):
-        angle = float(self._input(prim, "shaping:cone:angle", 180.0))
-        softness = float(self._input(prim, "shaping:cone:softness", 0.0))
-        focus = float(self._input(prim, "shaping:focus", 0.0))
+        angle = self._float(prim, "shaping:cone:angle", 180.0)
+        softness = self._float(prim, "shaping:cone:softness", 0.0)
+        focus = self._float(prim, "shaping:focus", 0.0)
         tint = np.asarray(self._input(prim, "shaping:focusTint", (0.0, 0.0, 0.0)), float)
-        ies = self._input(prim, "shaping:ies:file", None)
-        if isinstance(ies, Sdf.AssetPath) and ies.path:
+        if self._asset(prim, "shaping:ies:file"):
             self.log.add("IES light profiles are not supported (ignored)", prim.GetPath())
         if focus < 0:
             focus = 0.0
@@ -139,17 +145,26 @@ class LightCollector:
             self._dome(prim, common, kind)
 
     # -- per type --------------------------------------------------------------------------
-    def _positioned(self, common, **fields):
+    @staticmethod
+    def _row(common, **fields) -> dict:
+        """A table row: `fields` and what every light type has (multipliers, prim path)."""
+        return dict(fields, diffuse=common.diffuse, specular=common.specular, path=common.path)
+
+    def _positioned(self, common, **fields) -> dict:
+        """A row of a positioned type: also the emission axis, `to_world` and the shaping."""
         m = common.matrix
         axis = transform_normals(m, [(0.0, 0.0, -1.0)])[0]
-        return dict(
-            fields,
-            axis=axis,
-            diffuse=common.diffuse,
-            specular=common.specular,
-            to_world=m,
-            shaping=common.shaping,
-        )
+        return self._row(common, axis=axis, to_world=m, shaping=common.shaping, **fields)
+
+    def _area_radiance(self, prim, common, area: float) -> np.ndarray:
+        """The radiance of an area light: the emission, divided by the world `area` when
+        `normalize` is on (a normalized light of zero area emits nothing, warned)."""
+        if not common.normalize:
+            return common.emission
+        if area <= 0:
+            self.log.add("normalized light of zero area emits nothing", prim.GetPath())
+            return 0.0 * common.emission
+        return common.emission / area
 
     def _scales(self, prim, matrix, *axes):
         lengths = np.linalg.norm(matrix[:3, :3][:, list(axes)], axis=0)
@@ -161,9 +176,7 @@ class LightCollector:
         return float(lengths.mean())
 
     def _sphere(self, prim, common):
-        radius = float(self._input(prim, "radius", 0.5)) * self._scales(
-            prim, common.matrix, 0, 1, 2
-        )
+        radius = self._float(prim, "radius", 0.5) * self._scales(prim, common.matrix, 0, 1, 2)
         center = common.matrix[:3, 3]
         point = bool(self._input(prim, "treatAsPoint", False)) or radius <= 0
         if point:
@@ -173,69 +186,63 @@ class LightCollector:
                 intensity = common.emission * math.pi * radius**2
             else:
                 intensity = common.emission
-            self.rows["point"].append(
-                self._positioned(common, position=center, intensity=intensity, path=common.path)
-            )
+            row = self._positioned(common, position=center, intensity=intensity)
+            self.rows["point"].append(row)
             return
         area = 4.0 * math.pi * radius**2
-        radiance = common.emission / area if common.normalize else common.emission
         self.rows["sphere"].append(
             self._positioned(
-                common, center=center, radius=radius, radiance=radiance, area=area, path=common.path
+                common,
+                center=center,
+                radius=radius,
+                radiance=self._area_radiance(prim, common, area),
+                area=area,
             )
         )
 
     def _planar(self, prim, common, kind):
         m = common.matrix
         if kind == "RectLight":
-            w = float(self._input(prim, "width", 1.0)) / 2.0
-            h = float(self._input(prim, "height", 1.0)) / 2.0
-            texture = self._input(prim, "texture:file", None)
-            if isinstance(texture, Sdf.AssetPath) and texture.path:
+            w = self._float(prim, "width", 1.0) / 2.0
+            h = self._float(prim, "height", 1.0) / 2.0
+            if self._asset(prim, "texture:file"):
                 self.log.add("RectLight textures are not supported (ignored)", prim.GetPath())
         else:
-            w = h = float(self._input(prim, "radius", 0.5))
+            w = h = self._float(prim, "radius", 0.5)
         half_u = m[:3, :3] @ [w, 0.0, 0.0]
         half_v = m[:3, :3] @ [0.0, h, 0.0]
         cross = float(np.linalg.norm(np.cross(half_u, half_v)))
         area = 4.0 * cross if kind == "RectLight" else math.pi * cross
-        radiance = common.emission / area if common.normalize and area > 0 else common.emission
-        if common.normalize and area <= 0:
-            self.log.add("normalized light of zero area emits nothing", prim.GetPath())
-            radiance = 0.0 * common.emission
         row = self._positioned(
             common,
             center=m[:3, 3],
             half_u=half_u,
             half_v=half_v,
-            radiance=radiance,
+            radiance=self._area_radiance(prim, common, area),
             area=area,
-            path=common.path,
         )
         row["normal"] = row.pop("axis")
         self.rows["rect" if kind == "RectLight" else "disk"].append(row)
 
     def _cylinder(self, prim, common):
         m = common.matrix
-        length = float(self._input(prim, "length", 1.0))
-        radius = float(self._input(prim, "radius", 0.5)) * self._scales(prim, m, 1, 2)
+        length = self._float(prim, "length", 1.0)
+        radius = self._float(prim, "radius", 0.5) * self._scales(prim, m, 1, 2)
         half_axis = m[:3, :3] @ [length / 2.0, 0.0, 0.0]
         area = 2.0 * math.pi * radius * 2.0 * float(np.linalg.norm(half_axis))
-        radiance = common.emission / area if common.normalize and area > 0 else common.emission
         self.rows["cylinder"].append(
             self._positioned(
                 common,
                 center=m[:3, 3],
                 half_axis=half_axis,
                 radius=radius,
-                radiance=radiance,
+                radiance=self._area_radiance(prim, common, area),
                 area=area,
-                path=common.path,
             )
         )
 
     def _distant(self, prim, common):
-        angle = float(self._input(prim, "angle", 0.53))
+        angle = self._float(prim, "angle", 0.53)
         angle = min(max(angle, 0.0), 360.0 - 1e-6)
         theta = min(max(math.radians(angle) / 2.0, 0.0), math.pi)
         if theta == 0:
@@ -252,14 +259,12 @@ class LightCollector:
         direction = common.matrix[:3, :3] @ [0.0, 0.0, 1.0]
         direction = direction / max(np.linalg.norm(direction), 1e-300)
         self.rows["distant"].append(
-            dict(
+            self._row(
+                common,
                 direction=direction,
                 half_angle=theta,
                 radiance=radiance,
                 irradiance=irradiance,
-                diffuse=common.diffuse,
-                specular=common.specular,
-                path=common.path,
             )
         )
 
@@ -275,19 +280,12 @@ class LightCollector:
                 rotation = rotation @ _Y_TO_Z
         texture = self._dome_texture(prim)
         self.rows["dome"].append(
-            dict(
-                radiance=common.emission,
-                rotation=rotation,
-                texture=texture,
-                diffuse=common.diffuse,
-                specular=common.specular,
-                path=common.path,
-            )
+            self._row(common, radiance=common.emission, rotation=rotation, texture=texture)
         )
 
     def _dome_texture(self, prim):
-        asset = self._input(prim, "texture:file", None)
-        if not isinstance(asset, Sdf.AssetPath) or not asset.path:
+        asset = self._asset(prim, "texture:file")
+        if asset is None:
             return None
         fmt = str(self._input(prim, "texture:format", "automatic"))
         if fmt not in ("automatic", "latlong"):

@@ -690,6 +690,34 @@ def test_every_light_type(tmp_path):
     warned(warnings, "light type PortalLight is not supported", "/L/portal")
 
 
+def test_normalized_lights_of_zero_area_emit_nothing(tmp_path):
+    text = """\
+    def RectLight "flat"
+    {
+        float inputs:width = 0
+        bool inputs:normalize = 1
+    }
+    def CylinderLight "thin"
+    {
+        float inputs:length = 0
+        bool inputs:normalize = 1
+    }
+    def CylinderLight "plain"
+    {
+        float inputs:length = 0
+        float inputs:intensity = 3
+    }
+    def Cube "box"
+    {
+    }
+    """
+    scene, warnings = load_stage(write(tmp_path, text))
+    np.testing.assert_array_equal(np.asarray(scene.lights.rect.radiance), 0.0)
+    # Normalized: nothing; not normalized: the emission as authored.
+    np.testing.assert_array_equal(np.asarray(scene.lights.cylinder.radiance), [[0, 0, 0], [3, 3, 3]])
+    warned(warnings, "zero area emits nothing", "/flat", "/thin")
+
+
 # ---------------------------------------------------------------------------------------
 # Materials
 # ---------------------------------------------------------------------------------------
