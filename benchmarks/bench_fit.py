@@ -8,7 +8,11 @@ unconstrained coordinates (log alpha, logit f0) and the same starting point, in 
   `scipy.optimize.least_squares(method="lm")` with a finite-difference Jacobian (what a user
   writes by hand); times exclude the compile, which is reported separately.
 - (b) 64 materials: 64 sequential SciPy fits against one batched `fit_batch`, the batched
-  time **including** its compile.
+  time **including** its compile: cold (a fresh persistent compilation cache), and again
+  with the compiled solve read back from that disk cache (what a second `brdf-fit fit` of
+  the same shapes pays); the run time alone is reported too.
+
+Our times are the median of 5 runs (a), SciPy's the median of 3.
 
 Prints one JSON object. Targets: (a) >= 5x faster at equal or lower loss; (b) >= 20x.
 """
@@ -16,11 +20,15 @@ Prints one JSON object. Targets: (a) >= 5x faster at equal or lower loss; (b) >=
 from __future__ import annotations
 
 import json
+import os
+import platform
+import tempfile
 import time
 
 import numpy as np
 from scipy.optimize import least_squares
 
+from brdf.compilation_cache import enable as enable_compilation_cache
 from fitting import measure_eval, plans
 from fitting.fit import clear_cache, fit, fit_batch
 
@@ -63,21 +71,37 @@ def conductor(i: int) -> dict:
             "material": MATERIALS[i % len(MATERIALS)]}
 
 
+def _median_fit(samples, repeats: int = 5):
+    """Our compiled single fit, run `repeats` times: the result with the median run time."""
+    runs = [fit("ggx", samples, loss="log", solver="lm", starts=1) for _ in range(repeats)]
+    return sorted(runs, key=lambda r: r.time_run)[repeats // 2]
+
+
+def _timed_batch(sets):
+    clear_cache()
+    t0 = time.perf_counter()
+    results = fit_batch("ggx", sets, loss="log", solver="lm", starts=1)
+    return results, time.perf_counter() - t0
+
+
 def main():
+    # A fresh persistent compilation cache: the first compile of each shape is cold, and
+    # (b) is then repeated with the in-memory cache cleared, compiling from the disk cache,
+    # as a second `brdf-fit fit` run of the same shapes does.
+    enable_compilation_cache(tempfile.mkdtemp(prefix="bench-fit-jax-"), min_compile_seconds=0)
     plan = plans.uniform(COUNT, seed=0)
     one = measure_eval(conductor(5), plan)
     y0 = np.array([np.log(0.1), 0.0, 0.0, 0.0])  # the registry defaults: alpha 0.1, f0 0.5
 
     clear_cache()
     ours = fit("ggx", one, loss="log", solver="lm", starts=1)
-    ours_again = fit("ggx", one, loss="log", solver="lm", starts=1)  # compiled: run only
-    scipy_time, scipy_loss, _ = scipy_fit(one, y0)
+    ours_again = _median_fit(one)  # compiled: run only
+    scipy_runs = sorted((scipy_fit(one, y0) for _ in range(3)), key=lambda t: t[0])
+    scipy_time, scipy_loss, _ = scipy_runs[1]
 
     sets = [measure_eval(conductor(i), plan) for i in range(64)]
-    clear_cache()
-    t0 = time.perf_counter()
-    batched = fit_batch("ggx", sets, loss="log", solver="lm", starts=1)
-    batch_time = time.perf_counter() - t0
+    batched, batch_time = _timed_batch(sets)
+    warm, warm_time = _timed_batch(sets)
     scipy_total, scipy_losses = 0.0, []
     for s in sets:
         t, loss, _ = scipy_fit(s, y0)
@@ -87,12 +111,14 @@ def main():
 
     result = {
         "benchmark": "fit",
+        "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs",
         "samples": COUNT,
         "model": "ggx",
         "loss": "log",
         "one_fit": {
             "ours_run_s": ours_again.time_run,
             "ours_compile_s": ours.time_compile,
+            "ours_steps": ours_again.iterations,
             "ours_loss": ours_again.value,
             "ours_alpha": ours_again.params["alpha"],
             "scipy_s": scipy_time,
@@ -104,9 +130,14 @@ def main():
         "batch_64": {
             "ours_total_s_including_compile": batch_time,
             "ours_compile_s": batched[0].time_compile,
+            "ours_run_s": batch_time - batched[0].time_compile,
             "scipy_total_s": scipy_total,
             "speedup_including_compile": scipy_total / batch_time,
             "target": 20.0,
+            "warm_disk_cache_total_s": warm_time,
+            "warm_disk_cache_compile_s": warm[0].time_compile,
+            "speedup_warm_disk_cache": scipy_total / warm_time,
+            "speedup_excluding_compile": scipy_total / (batch_time - batched[0].time_compile),
             "ours_median_loss": float(np.median(ours_losses)),
             "scipy_median_loss": float(np.median(scipy_losses)),
             "ours_not_worse_fraction": float(np.mean(

@@ -3,10 +3,19 @@
 A fit minimises one loss of `fitting.losses` over the model's parameters in unconstrained
 coordinates (`fitting.parametrize`), from several starting points, and keeps the best.
 
-**One compiled solve.** For the optimistix solvers, the solve of one start is `vmap`-ed over
-starts and over sample sets, jit-compiled ahead of time once per (model, loss, solver, sample
-size class, starts, batch size), and cached: sample sets are padded with zero-weight samples to
-a size class (`size_class`), so the 2nd, 3rd, ... fit of the same shape pays no compile time.
+**One compiled solve.** For the JAX and optimistix solvers, the solves of every start of
+every sample set run in one program, jit-compiled ahead of time once per (model, loss,
+solver, sample size class, starts, batch size) and cached in memory (and on disk with
+`brdf.compilation_cache`): sample sets are padded with zero-weight samples to a size class
+(`size_class`), so the 2nd, 3rd, ... fit of the same shape pays no compile time. Small
+problems are vectorised side by side (`lanes_for`); large ones run one after the other, each
+to its own convergence, since a vectorised loop runs until its slowest member converges.
+
+**Speed** (`benchmarks/bench_fit.py`): the model is evaluated in component-major memory
+order (`_model_values`); the `lm` solver accumulates its normal equations over chunks of
+the samples and takes its first steps on one chunk, a strided subsample (`coarse_stride`,
+`fitting.lm`).
+
 The nlopt solvers call a compiled objective (and gradient) per sample set, and are polished
 by the compiled `lm` solve (global methods: to the last digits; local ones: one step, which
 also yields the diagnostics).
@@ -61,10 +70,13 @@ class FitData(NamedTuple):
 
 
 def size_class(n: int, minimum: int = 64) -> int:
-    """The padded size for `n` samples: the smallest `2^k` or `3 · 2^(k-1)` >= `n`."""
+    """The padded size for `n` samples: the smallest `2^k · {1, 5/4, 3/2, 7/4}` >= `n`
+    (from `minimum`, a power of two >= 8): four classes per octave keep the padding, which
+    costs compute in every step, below 25 % (20,000 samples pad to 20,480), and every class
+    is divisible by the powers of two `coarse_stride` picks."""
     size = minimum
     while size < n:
-        size = size * 3 // 2 if size & (size - 1) == 0 else size * 4 // 3
+        size += 1 << (size.bit_length() - 3)
     return size
 
 
@@ -235,6 +247,11 @@ def lanes_for(size: int, count: int) -> int:
     return max(1, min(count, VECTOR_SAMPLES // size))
 
 
+def _map(f, xs, lanes: int):
+    """`jax.lax.map` with `lanes` solves vectorised side by side (a plain loop for 1)."""
+    return jax.lax.map(f, xs, batch_size=lanes if lanes > 1 else None)
+
+
 def _make_lsq(param: Parametrization, loss: str, solver_name: str, max_steps: int,
               chunks: int):
     """The compiled batched solve `(y0s (B, S, P), FitData) -> outputs`, `S` starts."""
@@ -250,8 +267,8 @@ def _make_lsq(param: Parametrization, loss: str, solver_name: str, max_steps: in
         y0s, data = args
         prepared = _loss_data(loss, data, chunks)
         size = data.weight.shape[0]
-        ys, objs, steps, codes, normals = jax.lax.map(
-            lambda y0: one_start(y0, prepared), y0s, batch_size=lanes_for(size, y0s.shape[0]))
+        ys, objs, steps, codes, normals = _map(
+            lambda y0: one_start(y0, prepared), y0s, lanes_for(size, y0s.shape[0]))
         best = jnp.argmin(objs)
         normal = jax.tree_util.tree_map(lambda a: a[best], normals)
         losses, sigma, rank = _diagnostics(param, ys[best], normal, data)
@@ -259,7 +276,7 @@ def _make_lsq(param: Parametrization, loss: str, solver_name: str, max_steps: in
 
     def all_sets(y0s, data):
         lanes = lanes_for(data.weight.shape[1] * y0s.shape[1], y0s.shape[0])
-        return jax.lax.map(one_set, (y0s, data), batch_size=lanes)
+        return _map(one_set, (y0s, data), lanes)
 
     return jax.jit(all_sets)
 

@@ -33,9 +33,9 @@ class FitResult:
     - `model`: registry name (`"ggx+lambert"`).
     - `params`: natural parameter values by name (RGB as 3-lists).
     - `losses`: every loss of `fitting.losses` at the optimum; `loss` names the optimised one.
-    - `solver`, `iterations` (solver steps of the best start, plus function evaluations of an
-      nlopt stage), `status` (the solver's termination: `successful`, `max_steps_reached`,
-      ...), `converged`.
+    - `solver`, `iterations` (solver steps of the best start, coarse and fine phases
+      together, plus function evaluations of an nlopt stage), `status` (the solver's
+      termination: `successful`, `max_steps_reached`, ...), `converged`.
     - `time_compile`, `time_run`: wall seconds spent compiling (0 when the compiled solve was
       reused) and running; in a batched fit `time_run` is the batch's run time divided by
       `batch_size`.
