@@ -30,7 +30,9 @@ gathered array, not per byte):
 | `boxes` | `(N, 2, 2, 3)` | float32 | internal node: (lo, hi) of each of its two children; leaves: 0 |
 | `leaf_triangles` | `(L, leaf_size, 3, 3)` | float32 | each leaf's triangles (corner, xyz), padded with NaN (a NaN triangle is never hit) |
 | `leaf_ids` | `(L, leaf_size)` | int32 | the caller's index of each stored triangle, `-1` for padding |
+| `triangles` | `(T, 3, 3)` | float32 | with `all_triangles`: every triangle in the caller's order; else `(0, 3, 3)` |
 | `stack_size` | static int | | the tree depth: the traversal stack can never overflow |
+| `all_triangles` | static bool | | test every triangle instead of traversing (below) |
 
 **Traversal.** Each ray is a small state machine (node to visit, entry distance, a fixed-size
 stack of `stack_size` node indices and their entry distances, best hit so far): a push happens
@@ -48,6 +50,27 @@ times the mean (grazing rays along a surface), so the pool is several times fast
 `BVH` to jitted code as an argument, not as a closure constant (XLA would embed the arrays
 in the program).
 
+**Small scenes: every triangle at once.** A tree built over at most `ALL_TRIANGLES_MAX`
+triangles (or with `all_triangles=True`) keeps them in a flat `triangles (T, 3, 3)` array in
+the caller's order, and `intersect` and `occluded` test every ray against every triangle
+instead of traversing (`all_triangles` is static: a scene compiles one of the two). The test
+runs `CHUNK` triangles at a time as one `(chunk, rays)` elementwise kernel whose one output
+is the hit distance (`inf` on a miss), then reductions over the chunk axis: least distance,
+the lowest triangle index reaching it, or whether any is finite; the barycentrics are
+recomputed for the winning triangle only. Measured on this 2-core shared CPU (loaded,
+±30 %), 32768 rays from random points inside the Cornell box of
+`../shared/data/usd/cornell-box.usda` in random directions, rays per second:
+
+| triangles | tree, closest | all, closest | tree, any hit | all, any hit |
+| --- | --- | --- | --- | --- |
+| 32 (the box) | 0.44 M | 5.5 M | 0.62 M | 7.5 M |
+| 320 (box + 12 × 12 grid) | 0.27 M | 0.36 M | 0.41 M | 0.63 M |
+| 544 (box + 16 × 16 grid) | 0.25 M | 0.29 M | 0.39 M | 0.37 M |
+| 832 (box + 20 × 20 grid) | 0.21 M | 0.20 M | 0.35 M | 0.24 M |
+| 1312 (box + icosphere) | 0.20 M | 0.12 M | 0.32 M | 0.15 M |
+
+so the crossover is about 500-800 triangles, and `ALL_TRIANGLES_MAX = 512`.
+
 **Triangle test: watertight** (Woop, Benthin & Wald 2013, "Watertight ray/triangle
 intersection"), in float32, without the double-precision fallback for edge functions that
 are exactly zero (those count as on the edge, so a ray through a shared edge or vertex hits at
@@ -55,6 +78,10 @@ least one of the triangles). Each edge function is evaluated on its endpoints in
 order, so that the two triangles of a shared edge get exactly opposite values whatever the
 compiler's floating-point contraction (see `_edge`). Barycentrics `(u, v)` weight `v1` and
 `v2`: the hit point is `(1 - u - v) v0 + u v1 + v v2`. Both faces are hit (no culling).
+One implementation (`_edges`) serves the leaves and the all-triangles kernel. It picks the
+permuted components with selects (`_pick`, exact) instead of the one-hot products it
+replaced, which made the tree traversal itself 1.4-1.6x faster (1312 triangles above:
+closest hit 0.12 → 0.18 M rays/s, any hit 0.21 → 0.32 M, same hits).
 
 ```python
 bvh = build(triangles)                        # (T, 3, 3) float32 vertices
@@ -81,6 +108,12 @@ COST_TRIANGLE = 1.0
 _GAMMA3 = 3 * 2.0**-24 / (1 - 3 * 2.0**-24)
 _FAR_SCALE = 1.0 + 2.0 * _GAMMA3
 _TINY = 1e-30
+ALL_TRIANGLES_MAX = 512
+"""Scenes of at most this many triangles are intersected by testing every triangle
+(`build(..., all_triangles=None)`); see the module docstring for the measurement."""
+CHUNK = 64
+"""Triangles tested at once per ray by the all-triangles intersector (bounds its temporary
+`(CHUNK, rays)` array)."""
 
 
 class BVH(eqx.Module):
@@ -91,7 +124,9 @@ class BVH(eqx.Module):
     boxes: Float[Array, "N 2 2 3"]
     leaf_triangles: Float[Array, "L S 3 3"]
     leaf_ids: Int[Array, "L S"]
+    triangles: Float[Array, "T 3 3"]
     stack_size: int = eqx.field(static=True)
+    all_triangles: bool = eqx.field(static=True, default=False)
 
     @property
     def leaf_size(self) -> int:
@@ -105,6 +140,7 @@ class BVH(eqx.Module):
 
     @property
     def num_triangles(self) -> int:
+        """Triangles of the tree (padding slots excluded)."""
         return int(jnp.sum(self.leaf_ids >= 0))
 
 
@@ -199,7 +235,8 @@ def _best_splits(cent, lo, hi, seg, k, node_area, cmin, cmax, bins):
     return best_cost, best_axis, best_split, bin_of
 
 
-def build(triangles, *, leaf_size: int = LEAF_SIZE, bins: int = BINS) -> BVH:
+def build(triangles, *, leaf_size: int = LEAF_SIZE, bins: int = BINS,
+          all_triangles: bool | None = None) -> BVH:
     """Build a BVH over triangles.
 
     **Arguments:**
@@ -208,6 +245,9 @@ def build(triangles, *, leaf_size: int = LEAF_SIZE, bins: int = BINS) -> BVH:
       stored as float32. `T = 0` gives an empty tree that every ray misses.
     - `leaf_size`: most triangles per leaf (the traversal tests this many slots per leaf).
     - `bins`: SAH bins per axis.
+    - `all_triangles`: whether `intersect` and `occluded` test every triangle instead of
+      traversing the tree (static); default: when `T <= ALL_TRIANGLES_MAX`. The tree is
+      built either way.
 
     **Returns:** a `BVH` of JAX arrays (see the module docstring for the layout).
     """
@@ -271,10 +311,14 @@ def build(triangles, *, leaf_size: int = LEAF_SIZE, bins: int = BINS) -> BVH:
         num_nodes += 2 * k
         depth += 1
         ids = np.stack([first, first + 1], axis=1).reshape(-1)
-    return _flatten(tri, order, n_lo, n_hi, n_child, n_start, n_count, num_nodes, depth, leaf_size)
+    if all_triangles is None:
+        all_triangles = t_count <= ALL_TRIANGLES_MAX
+    return _flatten(tri, order, n_lo, n_hi, n_child, n_start, n_count, num_nodes, depth,
+                    leaf_size, bool(all_triangles))
 
 
-def _flatten(tri, order, n_lo, n_hi, n_child, n_start, n_count, num_nodes, depth, leaf_size):
+def _flatten(tri, order, n_lo, n_hi, n_child, n_start, n_count, num_nodes, depth, leaf_size,
+             all_triangles):
     """Pack the built nodes into the traversal layout of the module docstring."""
     n = num_nodes
     child = n_child[:n]
@@ -300,7 +344,9 @@ def _flatten(tri, order, n_lo, n_hi, n_child, n_start, n_count, num_nodes, depth
         boxes=jnp.asarray(boxes),
         leaf_triangles=jnp.asarray(leaf_tris, dtype=jnp.float32),
         leaf_ids=jnp.asarray(ids, dtype=jnp.int32),
+        triangles=jnp.asarray(tri if all_triangles else np.zeros((0, 3, 3)), dtype=jnp.float32),
         stack_size=max(depth, 1),
+        all_triangles=all_triangles,
     )
 
 
@@ -310,29 +356,32 @@ def _flatten(tri, order, n_lo, n_hi, n_child, n_start, n_count, num_nodes, depth
 
 
 class _Ray(NamedTuple):
-    o: Float[Array, 3]
-    inv_d: Float[Array, 3]
-    axes: Float[Array, "3 3"]  # rows: one-hot selectors of the watertight axes kx, ky, kz
-    shear: Float[Array, 3]  # Sx, Sy, Sz
+    """A ray prepared for the box and triangle tests; every field has the ray batch shape
+    `(...)` in front (`()` for the single ray of a traversal step)."""
+
+    o: Float[Array, "... 3"]
+    inv_d: Float[Array, "... 3"]
+    axes: Int[Array, "... 3"]  # the watertight axes kx, ky, kz (kz: largest |d| component)
+    shear: Float[Array, "... 3"]  # Sx, Sy, Sz
 
 
-def _dot(a, b):
-    """`a · b` over the last axis, written out so that XLA fuses it with its neighbours."""
-    return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1] + a[..., 2] * b[..., 2]
+def _pick(v, k):
+    """Component `k` of `v (..., 3)` by selects (`k` broadcasts against `v[..., 0]`): exact,
+    and cheaper for XLA than a gather or a one-hot product."""
+    return jnp.where(k == 0, v[..., 0], jnp.where(k == 1, v[..., 1], v[..., 2]))
 
 
 def _prepare_ray(o, d) -> _Ray:
+    """One ray `o, d (3,)` (vmap it for a batch)."""
     safe = jnp.where(jnp.abs(d) < _TINY, jnp.where(d < 0, -_TINY, _TINY), d)
-    kz = jnp.argmax(jnp.abs(d))
+    kz = jnp.argmax(jnp.abs(d)).astype(jnp.int32)
     kx = (kz + 1) % 3
     ky = (kx + 1) % 3
-    flip = d[kz] < 0
+    dz = _pick(d, kz)
+    flip = dz < 0
     kx, ky = jnp.where(flip, ky, kx), jnp.where(flip, kx, ky)
-    eye = jnp.eye(3, dtype=d.dtype)
-    axes = jnp.stack([eye[kx], eye[ky], eye[kz]])
-    dz = safe[kz]
-    shear = jnp.stack([d[kx] / dz, d[ky] / dz, 1.0 / dz])
-    return _Ray(o, 1.0 / safe, axes, shear)
+    shear = jnp.stack([_pick(d, kx) / dz, _pick(d, ky) / dz, 1.0 / dz])
+    return _Ray(o, 1.0 / safe, jnp.stack([kx, ky, kz]), shear)
 
 
 def _boxes(ray: _Ray, lo, hi, t_lo, t_hi):
@@ -359,24 +408,54 @@ def _edge(ax, ay, bx, by):
     return jnp.where(swap, -value, value)
 
 
-def _triangles(ray: _Ray, tris, t_lo, t_hi):
-    """Watertight test of triangles `(S, 3, 3)`: `(hit, t, u, v)`, each `(S,)`."""
-    rel = tris - ray.o  # (S, corner, xyz)
-    x = _dot(rel, ray.axes[0])
-    y = _dot(rel, ray.axes[1])
-    z = _dot(rel, ray.axes[2])
-    sx, sy, sz = ray.shear[0], ray.shear[1], ray.shear[2]
-    px, py = x - sx * z, y - sy * z  # (S, corner)
-    e0 = _edge(px[:, 1], py[:, 1], px[:, 2], py[:, 2])
-    e1 = _edge(px[:, 2], py[:, 2], px[:, 0], py[:, 0])
-    e2 = _edge(px[:, 0], py[:, 0], px[:, 1], py[:, 1])
+def _edges(ray: _Ray, corners):
+    """The watertight test's edge functions and scaled distance of triangles against rays.
+
+    `corners` are the three corner positions `(v0, v1, v2)`, each `(..., 3)`, broadcastable
+    against the ray batch (one ray and `(S, 3)` corners in a traversal step; `(N,)` rays and
+    `(S, 1, 3)` corners in `intersect_all`, giving `(S, N)`). Returns `(ok, t, e1, e2, det)`:
+    `ok` where the ray's line crosses the triangle (no sign mix among the edge functions, and
+    a non-zero determinant), `t` its ray parameter there (garbage where not `ok`), and the
+    edge functions `e1`, `e2` and their sum `det` for the barycentrics `e1 / det, e2 / det`.
+    Numbers are formed as Woop et al. do: the corners relative to the origin, permuted to
+    `(kx, ky, kz)`, sheared by `(Sx, Sy)`; the components are picked with selects, so each
+    relative coordinate is the exact difference of the picked components."""
+    kx, ky, kz = ray.axes[..., 0], ray.axes[..., 1], ray.axes[..., 2]
+    sx, sy, sz = ray.shear[..., 0], ray.shear[..., 1], ray.shear[..., 2]
+    ox, oy, oz = _pick(ray.o, kx), _pick(ray.o, ky), _pick(ray.o, kz)
+    px, py, z = [], [], []
+    for v in corners:
+        vz = _pick(v, kz) - oz
+        px.append(_pick(v, kx) - ox - sx * vz)
+        py.append(_pick(v, ky) - oy - sy * vz)
+        z.append(vz)
+    e0 = _edge(px[1], py[1], px[2], py[2])
+    e1 = _edge(px[2], py[2], px[0], py[0])
+    e2 = _edge(px[0], py[0], px[1], py[1])
     det = e0 + e1 + e2
     mixed = ((e0 < 0) | (e1 < 0) | (e2 < 0)) & ((e0 > 0) | (e1 > 0) | (e2 > 0))
     ok = ~mixed & (det != 0)
+    t = sz * (e0 * z[0] + e1 * z[1] + e2 * z[2]) / jnp.where(ok, det, 1.0)
+    return ok, t, e1, e2, det
+
+
+def _triangles(ray: _Ray, tris, t_lo, t_hi):
+    """Watertight test of triangles `(S, 3, 3)` against one ray: `(hit, t, u, v)`, each
+    `(S,)`; `hit` where `t` lies in the open interval `(t_lo, t_hi)`."""
+    ok, t, e1, e2, det = _edges(ray, (tris[:, 0], tris[:, 1], tris[:, 2]))
     safe_det = jnp.where(ok, det, 1.0)
-    t = sz * (e0 * z[:, 0] + e1 * z[:, 1] + e2 * z[:, 2]) / safe_det
     ok = ok & (t > t_lo) & (t < t_hi)
     return ok, t, e1 / safe_det, e2 / safe_det
+
+
+def _distances(ray: _Ray, corners, t_lo, t_hi):
+    """The ray parameter of each triangle hit with `t` in `(t_lo, t_hi)`, `inf` elsewhere:
+    the same test as `_triangles`, written so that its one output is the only user of the
+    division (XLA then fuses the whole test into one elementwise kernel; a division with
+    several users splits it into kernels that each recompute the edge functions)."""
+    ok, t, _, _, _ = _edges(ray, corners)
+    t = jnp.where(ok, t, jnp.inf)
+    return jnp.where((t > t_lo) & (t < t_hi), t, jnp.inf)
 
 
 class _Closest(NamedTuple):
@@ -572,6 +651,74 @@ def _pool(bvh: BVH, init, step, result, rays, lanes: int):
     return jax.lax.while_loop(lambda c: jnp.any(c[1] >= 0), body, carry)[3]
 
 
+# ---------------------------------------------------------------------------------------
+# All triangles at once (small scenes)
+# ---------------------------------------------------------------------------------------
+
+
+def _chunks(tris):
+    """`tris (T, 3, 3)` split into `C = ceil(T / CHUNK)` chunks of `ceil(T / C)` triangles,
+    `(C, size, 3, 3)`, the last padded with NaN triangles (never hit)."""
+    count = -(-tris.shape[0] // CHUNK)
+    size = -(-tris.shape[0] // count)
+    pad = jnp.full((count * size - tris.shape[0], 3, 3), jnp.nan, tris.dtype)
+    return jnp.concatenate([tris, pad]).reshape(count, size, 3, 3)
+
+
+def _chunk_distances(ray: _Ray, chunk, t_lo, t_hi):
+    """`_distances` of one chunk `(S, 3, 3)` against all rays `(N,)`: `(S, N)`, triangles on
+    the leading axis, so that the reductions over them run along contiguous rows of rays
+    (XLA:CPU vectorises those; a reduction over a trailing axis runs one ray at a time)."""
+    corners = tuple(chunk[:, None, c] for c in range(3))  # (S, 1, 3) each
+    return _distances(ray, corners, t_lo, t_hi)
+
+
+def _all_closest(tris, o, d, t_lo, t_hi) -> Hit:
+    """Closest hits of rays `(N,)` by testing every triangle, `CHUNK` at a time: the least
+    distance and the lowest index reaching it per chunk, a later chunk replacing it only
+    when strictly closer; `u, v` are then recomputed for the winning triangle alone."""
+    n = o.shape[0]
+    ray = jax.vmap(_prepare_ray)(o, d)
+    chunks = _chunks(tris)
+    size = chunks.shape[1]
+    rows = jax.lax.broadcasted_iota(jnp.int32, (size, n), 0)
+
+    def body(i, carry):
+        best_t, best = carry
+        t = _chunk_distances(ray, chunks[i], t_lo, best_t)
+        nearest = jnp.min(t, axis=0)
+        k = jnp.min(jnp.where(t == nearest, rows, size), axis=0) + i * size
+        closer = nearest < best_t
+        return jnp.where(closer, nearest, best_t), jnp.where(closer, k, best)
+
+    init = (t_hi, jnp.full((n,), -1, jnp.int32))
+    if chunks.shape[0] == 1:
+        best_t, best = body(0, init)
+    else:
+        best_t, best = jax.lax.fori_loop(0, chunks.shape[0], body, init)
+    found = best >= 0
+    winner = tris[jnp.maximum(best, 0)][:, None]  # (N, 1, 3, 3)
+    _, _, u, v = jax.vmap(_triangles)(ray, winner, t_lo, t_hi)
+    zero = jnp.zeros((), u.dtype)
+    return Hit(jnp.where(found, best_t, jnp.inf), best, jnp.where(found, u[:, 0], zero),
+               jnp.where(found, v[:, 0], zero))
+
+
+def _all_occluded(tris, o, d, t_lo, t_hi):
+    """Whether rays `(N,)` hit any triangle, by testing every triangle, `CHUNK` at a time."""
+    ray = jax.vmap(_prepare_ray)(o, d)
+    chunks = _chunks(tris)
+
+    def body(i, found):
+        t = _chunk_distances(ray, chunks[i], t_lo, t_hi)
+        return found | (jnp.min(t, axis=0) < jnp.inf)
+
+    init = jnp.zeros(o.shape[:1], bool)
+    if chunks.shape[0] == 1:
+        return body(0, init)
+    return jax.lax.fori_loop(0, chunks.shape[0], body, init)
+
+
 def _broadcast_rays(origins, directions, *limits):
     origins = jnp.asarray(origins)
     dtype = jnp.result_type(origins.dtype, jnp.float32)
@@ -587,9 +734,10 @@ def _broadcast_rays(origins, directions, *limits):
 def _as_dtype(bvh: BVH, dtype) -> BVH:
     """The tree's float arrays in `dtype` (float32 trees serve float64 rays in tests)."""
     return eqx.tree_at(
-        lambda b: (b.root, b.boxes, b.leaf_triangles),
+        lambda b: (b.root, b.boxes, b.leaf_triangles, b.triangles),
         bvh,
-        (bvh.root.astype(dtype), bvh.boxes.astype(dtype), bvh.leaf_triangles.astype(dtype)),
+        (bvh.root.astype(dtype), bvh.boxes.astype(dtype), bvh.leaf_triangles.astype(dtype),
+         bvh.triangles.astype(dtype)),
     )
 
 
@@ -615,6 +763,9 @@ def intersect(bvh: BVH, origins, directions, tmin=0.0, tmax=jnp.inf, *, lanes=No
     """
     shape, o, d, (lo, hi) = _broadcast_rays(origins, directions, tmin, tmax)
     tree = _as_dtype(bvh, o.dtype)
+    if tree.all_triangles and tree.triangles.shape[0] and o.shape[0]:
+        hit = _all_closest(tree.triangles, o, d, lo, hi)
+        return Hit(*(x.reshape(shape) for x in hit))
     hit = _pool(
         tree,
         _closest_init,
@@ -637,5 +788,7 @@ def occluded(bvh: BVH, origins, directions, tmax, tmin=0.0, *, lanes=None) -> Ar
     """
     shape, o, d, (lo, hi) = _broadcast_rays(origins, directions, tmin, tmax)
     tree = _as_dtype(bvh, o.dtype)
+    if tree.all_triangles and tree.triangles.shape[0] and o.shape[0]:
+        return _all_occluded(tree.triangles, o, d, lo, hi).reshape(shape)
     found = _pool(tree, _any_init, _any_step, _any_result, (o, d, lo, hi), lanes or default_lanes())
     return found.reshape(shape)

@@ -1,5 +1,7 @@
 """The BVH against brute force: closest and any hit on random triangle soups (several seeds,
-misses, grazing rays), watertightness on a closed mesh, limits, layout invariants."""
+misses, grazing rays), watertightness on a closed mesh, limits, layout invariants; each for
+the tree traversal and for the all-triangles intersector (`build(..., all_triangles=True)`),
+and the two against each other."""
 
 from __future__ import annotations
 
@@ -78,11 +80,16 @@ def check_closest(tree, tri, o, d, tmin=0.0, tmax=np.inf, lanes=None):
     return hit, t, decided
 
 
+METHODS = pytest.mark.parametrize("every", [False, True], ids=["tree", "all_triangles"])
+
+
+@METHODS
 @pytest.mark.parametrize("seed, lanes", [(0, None), (1, 7), (2, 64)])
-def test_closest_and_any_hit_match_brute_force(seed, lanes):
-    """`lanes` below the ray count makes the traversal pool hand out rays in turns."""
+def test_closest_and_any_hit_match_brute_force(seed, lanes, every):
+    """`lanes` below the ray count makes the traversal pool hand out rays in turns; 150
+    triangles are three chunks of the all-triangles intersector."""
     tri = soup(seed)
-    tree = bvh.build(tri)
+    tree = bvh.build(tri, all_triangles=every)
     o, d = random_rays(seed)
     _, t, decided = check_closest(tree, tri, o, d, lanes=lanes)
     assert (~np.isfinite(t[decided])).sum() > 20  # misses were exercised
@@ -95,7 +102,8 @@ def test_closest_and_any_hit_match_brute_force(seed, lanes):
     )
 
 
-def test_grazing_rays_over_a_grid():
+@METHODS
+def test_grazing_rays_over_a_grid(every):
     n = 12
     x, y = np.meshgrid(np.linspace(-1, 1, n + 1), np.linspace(-1, 1, n + 1))
     p = np.stack([x, y, np.zeros_like(x)], -1).reshape(-1, 3)
@@ -111,26 +119,30 @@ def test_grazing_rays_over_a_grid():
     dz = -rng.uniform(1e-3, 2e-2, r)
     d = np.stack([np.cos(phi), np.sin(phi), dz], 1)
     d /= np.linalg.norm(d, axis=1, keepdims=True)
-    hit, t, _ = check_closest(bvh.build(tri), tri, o.astype(np.float32), d.astype(np.float32))
+    tree = bvh.build(tri, all_triangles=every)
+    hit, t, _ = check_closest(tree, tri, o.astype(np.float32), d.astype(np.float32))
     assert np.isfinite(t).mean() > 0.5
 
 
-def test_closed_mesh_is_watertight():
+@METHODS
+def test_closed_mesh_is_watertight(every):
     """Rays from inside a closed sphere through its vertices and edge midpoints all hit."""
     points, faces, _ = shapes.icosphere(1.0, 2)
     tri = points[faces].astype(np.float32)
     targets = np.concatenate([points, 0.5 * (points[faces[:, 0]] + points[faces[:, 1]])])
     o = np.tile(np.float32([0.01, -0.02, 0.03]), (len(targets), 1))
     d = (targets - o).astype(np.float32)
-    hit = bvh.intersect(bvh.build(tri), o, d)
+    tree = bvh.build(tri, all_triangles=every)
+    hit = bvh.intersect(tree, o, d)
     assert np.all(np.asarray(hit.triangle) >= 0)
     np.testing.assert_allclose(np.asarray(hit.t), 1.0, atol=2e-2)
-    assert np.all(np.asarray(bvh.occluded(bvh.build(tri), o, d, 2.0)))
+    assert np.all(np.asarray(bvh.occluded(tree, o, d, 2.0)))
 
 
-def test_limits_hit_point_and_batch_shape():
+@METHODS
+def test_limits_hit_point_and_batch_shape(every):
     tri = soup(3, n=40)
-    tree = bvh.build(tri)
+    tree = bvh.build(tri, all_triangles=every)
     o, d = random_rays(3, n=48)
     full, t, _ = check_closest(tree, tri, o, d)
     finite = np.isfinite(t)
@@ -150,17 +162,59 @@ def test_limits_hit_point_and_batch_shape():
     )
 
 
-def test_empty_and_degenerate_trees():
+@METHODS
+def test_empty_and_degenerate_trees(every):
     o, d = random_rays(4, n=16)
-    empty = bvh.build(np.zeros((0, 3, 3)))
+    empty = bvh.build(np.zeros((0, 3, 3)), all_triangles=every)
     assert empty.num_triangles == 0
     assert np.all(np.asarray(bvh.intersect(empty, o, d).triangle) == -1)
     assert not np.any(np.asarray(bvh.occluded(empty, o, d, 10.0)))
     assert bvh.intersect(empty, np.zeros((0, 3)), np.ones((0, 3))).t.shape == (0,)
     same = np.tile(np.float32([[[0, 0, 0], [1, 0, 0], [0, 1, 0]]]), (9, 1, 1))
-    tree = bvh.build(same)
+    tree = bvh.build(same, all_triangles=every)
     hit = bvh.intersect(tree, np.float32([[0.2, 0.2, 1.0]]), np.float32([[0, 0, -1]]))
     assert int(hit.triangle[0]) in range(9) and float(hit.t[0]) == pytest.approx(1.0)
+
+
+@pytest.mark.parametrize("n, tmin, tmax", [(40, 0.0, np.inf), (150, 0.3, 1.2)])
+def test_all_triangles_agree_with_the_tree(n, tmin, tmax):
+    """The two intersectors give the same triangle, `t` and barycentrics for every ray whose
+    closest hit is not a near tie, and the same occlusion, on random rays (hits and misses)
+    with per-ray limits; one chunk (40 triangles) and three (150)."""
+    tri = soup(10 + n, n=n)
+    rng = np.random.default_rng(n)
+    o, d = random_rays(10 + n, n=1000)
+    aim = tri[rng.integers(0, n, len(o) // 2)].mean(axis=1) + rng.normal(0, 0.1, (len(o) // 2, 3))
+    d[: len(o) // 2] = aim - o[: len(o) // 2]  # half aimed near a triangle
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    lo = np.float32(tmin) * rng.uniform(0, 1, len(o)).astype(np.float32)
+    hi = np.float32(tmax) * rng.uniform(0.5, 1.5, len(o)).astype(np.float32)
+    tree, every = bvh.build(tri, all_triangles=False), bvh.build(tri, all_triangles=True)
+    assert every.all_triangles and not tree.all_triangles
+    a, b = bvh.intersect(tree, o, d, lo, hi), bvh.intersect(every, o, d, lo, hi)
+    t, _, _, _, margin, gap = brute_force(tri, o, d, lo, hi)
+    clear = gap > 1e-5 * np.maximum(np.abs(np.where(np.isfinite(t), t, 0)), 1.0)
+    a_i, b_i = np.asarray(a.triangle), np.asarray(b.triangle)
+    assert clear.mean() > 0.95 and 0.2 < (a_i >= 0).mean() < 0.9  # hits and misses
+    np.testing.assert_array_equal(a_i[clear], b_i[clear])
+    same = clear & (a_i >= 0)
+    for x, y in ((a.t, b.t), (a.u, b.u), (a.v, b.v)):
+        np.testing.assert_allclose(np.asarray(y)[same], np.asarray(x)[same], rtol=1e-5,
+                                   atol=1e-6)
+    assert np.all(np.isinf(np.asarray(b.t)[b_i < 0]))
+    assert np.all((np.asarray(b.t)[b_i >= 0] > lo[b_i >= 0]) & (np.asarray(b.t)[b_i >= 0]
+                                                               < hi[b_i >= 0]))
+    near = np.where(np.isfinite(t), t, 1.0) * rng.uniform(0.5, 1.5, len(o)).astype(np.float32)
+    clear &= np.abs(near - np.where(np.isfinite(t), t, np.inf)) > 1e-4
+    blocked_tree = np.asarray(bvh.occluded(tree, o, d, near, lo))
+    blocked_all = np.asarray(bvh.occluded(every, o, d, near, lo))
+    assert 0.1 < blocked_all.mean() < 0.9
+    np.testing.assert_array_equal(blocked_all[clear], blocked_tree[clear])
+
+
+def test_default_method_follows_the_triangle_count():
+    assert bvh.build(soup(0, n=bvh.ALL_TRIANGLES_MAX)).all_triangles
+    assert not bvh.build(soup(0, n=bvh.ALL_TRIANGLES_MAX + 1)).all_triangles
 
 
 def test_layout_invariants():
