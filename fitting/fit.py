@@ -215,8 +215,13 @@ def _local_solve(fn, solver_name: str, max_steps: int, coarse: bool):
     coarse_solver = optimistix_solver(solver_name, rtol=COARSE_FTOL)
 
     def run(solver, y0, chunks):
-        sol = optx.least_squares(every, solver, y0, args=chunks, max_steps=max_steps,
-                                 throw=False)
+        # Residuals scaled to unit `Σr²` at the start: the losses are means of order 1e-3
+        # and below, at which BFGS' identity start Hessian and line search stall (the
+        # least-squares solvers are invariant to the scale).
+        r0 = every(y0, chunks)
+        scale = jax.lax.rsqrt(jnp.maximum(r0 @ r0, 1e-30))
+        sol = optx.least_squares(lambda y, c: every(y, c) * scale, solver, y0, args=chunks,
+                                 max_steps=max_steps, throw=False)
         return sol.value, sol.stats["num_steps"], result_code(sol.result)
 
     def solve(y0, chunks):

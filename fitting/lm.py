@@ -23,7 +23,9 @@ counts rejected steps) — see `benchmarks/bench_fit.py`. Both are offered (`lm`
 
 Stops when both the actual decrease of `Σr²` (in absolute value: round-off may make it
 slightly negative) and the predicted one, relative to `Σr²`, are below `ftol` (MINPACK's
-test), the step is below `xtol · (|y| + xtol)`, the gradient's max-norm is below `gtol`, or
+test); when an accepted step's gain ratio exceeds 0.75 and the *next* step's predicted
+relative decrease (from the new Jacobian: the Newton decrement of Boyd & Vandenberghe,
+9.5.1) is below `ftol` (this saves the evaluation that would only confirm); when the step is below `xtol · (|y| + xtol)`, the gradient's max-norm is below `gtol`, or
 after `max_steps`. The default `ftol = 1e-6` is about 8 float32 ulps: a float32 sum of
 10⁴-10⁵ squares is not more accurate than that, so a tighter test only spends steps on
 round-off.
@@ -126,10 +128,18 @@ def levenberg_marquardt(fn, y0, chunks, *, coarse=False, max_steps=200, ftol=1e-
         # the solve rather than being retried with ever larger damping until it is tiny.
         flat = (jnp.abs(rel_drop) < tol) & (rel_predicted < tol) & jnp.isfinite(new.cost)
         gradient_small = accept & (jnp.max(jnp.abs(new.g)) < gtol)
-        converged = (~s.refresh) & (small_step | flat | gradient_small | (old.cost == 0))
+        mu_acc = s.mu * jnp.maximum(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
+        # Look ahead: when the model predicted this step well and the next step's predicted
+        # decrease (from the new Jacobian, the Newton decrement) is below `tol`, the next
+        # evaluation would only confirm convergence; skip it.
+        d_new = jnp.maximum(jnp.diag(new.jtj), 1e-12 * jnp.max(jnp.diag(new.jtj)) + 1e-30)
+        h_next = jnp.linalg.solve(new.jtj + mu_acc * d_new * eye, -new.g)
+        next_predicted = jnp.dot(h_next, mu_acc * d_new * h_next - new.g)
+        settled = downhill & (rho > 0.75) & (next_predicted < tol * new.cost)
+        converged = (~s.refresh) & (small_step | flat | gradient_small | settled
+                                    | (old.cost == 0))
         # the coarse phase ends on convergence or at half the step budget
         switch = (~s.fine) & (converged | (s.step + 1 >= max_steps // 2))
-        mu_acc = s.mu * jnp.maximum(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
         mu = jnp.where(s.refresh, s.mu, jnp.where(accept, mu_acc, s.mu * s.nu))
         first = s.refresh & ~jnp.isfinite(old.cost)  # the evaluation at `y0`
         mu = jnp.where(first, tau * jnp.max(jnp.diag(new.jtj)), mu)
