@@ -6,7 +6,7 @@ from .blinn_phong import BlinnPhong
 from .fresnel import AbstractFresnel, Conductor, Dielectric, NoFresnel, Schlick
 from .halfvector_sampling import HalfVectorSampler
 from .lambertian import Lambertian
-from .microfacet import AbstractMicrofacet, Beckmann, GGX
+from .microfacet import GGX, AbstractMicrofacet, Beckmann
 from .neural import NeuralBRDF
 from .params import Constraint, Interval, ParamSpec, Positive, UnitInterval
 from .phong import Phong

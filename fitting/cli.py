@@ -23,11 +23,11 @@ from brdf import compilation_cache
 
 from . import gonio, plans, summary
 from .batch import fit_files
+from .plot import plot_incidence_plane
 from .report import results_table, write_report
 from .result import save_results
-from .usd_export import write_material_layer
-from .plot import plot_incidence_plane
 from .samples import load
+from .usd_export import write_material_layer
 
 app = typer.Typer(help="BRDF measurement and fitting workbench.", no_args_is_help=True)
 

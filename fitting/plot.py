@@ -9,6 +9,7 @@ by the normal and `wi`), against the signed viewing angle: positive on the mirro
 
 from __future__ import annotations
 
+import itertools
 import os
 from pathlib import Path
 
@@ -100,7 +101,8 @@ def plot_incidence_plane(
             lw=0.8,
             label=f"θi = {theta:g}° ({len(x)})",
         )
-        for style, (label, model) in zip(("-", "--", ":", "-."), (models or {}).items()):
+        styles = itertools.cycle(("-", "--", ":", "-."))  # more than 4 models: styles repeat
+        for style, (label, model) in zip(styles, (models or {}).items(), strict=False):
             mx, my = model_in_plane(model, theta)
             ok = my > 0
             ax.plot(mx[ok], my[ok], style, color=line.get_color(), lw=1.0,

@@ -18,6 +18,7 @@ import numpy as np
 from .image import preview
 from .metrics import flip_map
 
+
 def _png(array: np.ndarray, cmap: str | None = None) -> str:
     import matplotlib
 
@@ -57,7 +58,7 @@ def _speed_plots(scene: dict) -> str:
     a.set_xlabel("render time (s)")
     a.set_ylabel("FLIP against the reference")
     a.set_title("render: speed against error")
-    for material, by_model in scene.get("fits", {}).items():
+    for by_model in scene.get("fits", {}).values():
         for model, r in by_model.items():
             t = r["time_compile"] + r["time_run"]
             b.scatter(max(t, 1e-3), max(r["losses"][r["loss"]], 1e-12), s=22,
