@@ -355,14 +355,30 @@ def _flatten(tri, order, n_lo, n_hi, n_child, n_start, n_count, num_nodes, depth
 # ---------------------------------------------------------------------------------------
 
 
+class _Projection(NamedTuple):
+    """What the watertight test needs of a ray, one array per scalar (each of the ray batch
+    shape, `()` for the single ray of a traversal step): the axes `kx, ky, kz` (`kz` that of
+    the largest `|d|` component; `kx, ky` swapped when `d[kz] < 0` to keep the winding),
+    the origin's components along them and the shear `(Sx, Sy, Sz)`."""
+
+    kx: Int[Array, ...]
+    ky: Int[Array, ...]
+    kz: Int[Array, ...]
+    ox: Float[Array, ...]
+    oy: Float[Array, ...]
+    oz: Float[Array, ...]
+    sx: Float[Array, ...]
+    sy: Float[Array, ...]
+    sz: Float[Array, ...]
+
+
 class _Ray(NamedTuple):
-    """A ray prepared for the box and triangle tests; every field has the ray batch shape
-    `(...)` in front (`()` for the single ray of a traversal step)."""
+    """A ray prepared for the box and triangle tests (batch shape `(...)` in front of each
+    field, `()` for the single ray of a traversal step)."""
 
     o: Float[Array, "... 3"]
     inv_d: Float[Array, "... 3"]
-    axes: Int[Array, "... 3"]  # the watertight axes kx, ky, kz (kz: largest |d| component)
-    shear: Float[Array, "... 3"]  # Sx, Sy, Sz
+    proj: _Projection
 
 
 def _pick(v, k):
@@ -380,8 +396,9 @@ def _prepare_ray(o, d) -> _Ray:
     dz = _pick(d, kz)
     flip = dz < 0
     kx, ky = jnp.where(flip, ky, kx), jnp.where(flip, kx, ky)
-    shear = jnp.stack([_pick(d, kx) / dz, _pick(d, ky) / dz, 1.0 / dz])
-    return _Ray(o, 1.0 / safe, jnp.stack([kx, ky, kz]), shear)
+    proj = _Projection(kx, ky, kz, _pick(o, kx), _pick(o, ky), _pick(o, kz),
+                       _pick(d, kx) / dz, _pick(d, ky) / dz, 1.0 / dz)
+    return _Ray(o, 1.0 / safe, proj)
 
 
 def _boxes(ray: _Ray, lo, hi, t_lo, t_hi):
@@ -408,21 +425,19 @@ def _edge(ax, ay, bx, by):
     return jnp.where(swap, -value, value)
 
 
-def _edges(ray: _Ray, corners):
+def _edges(proj: _Projection, corners):
     """The watertight test's edge functions and scaled distance of triangles against rays.
 
     `corners` are the three corner positions `(v0, v1, v2)`, each `(..., 3)`, broadcastable
-    against the ray batch (one ray and `(S, 3)` corners in a traversal step; `(N,)` rays and
-    `(S, 1, 3)` corners in `intersect_all`, giving `(S, N)`). Returns `(ok, t, e1, e2, det)`:
+    against the ray batch of `proj` (one ray and `(S, 3)` corners in a traversal step;
+    `(N,)` rays and `(S, 1, 3)` corners in the all-triangles kernel, giving `(S, N)`). Returns `(ok, t, e1, e2, det)`:
     `ok` where the ray's line crosses the triangle (no sign mix among the edge functions, and
     a non-zero determinant), `t` its ray parameter there (garbage where not `ok`), and the
     edge functions `e1`, `e2` and their sum `det` for the barycentrics `e1 / det, e2 / det`.
     Numbers are formed as Woop et al. do: the corners relative to the origin, permuted to
     `(kx, ky, kz)`, sheared by `(Sx, Sy)`; the components are picked with selects, so each
     relative coordinate is the exact difference of the picked components."""
-    kx, ky, kz = ray.axes[..., 0], ray.axes[..., 1], ray.axes[..., 2]
-    sx, sy, sz = ray.shear[..., 0], ray.shear[..., 1], ray.shear[..., 2]
-    ox, oy, oz = _pick(ray.o, kx), _pick(ray.o, ky), _pick(ray.o, kz)
+    kx, ky, kz, ox, oy, oz, sx, sy, sz = proj
     px, py, z = [], [], []
     for v in corners:
         vz = _pick(v, kz) - oz
@@ -442,18 +457,18 @@ def _edges(ray: _Ray, corners):
 def _triangles(ray: _Ray, tris, t_lo, t_hi):
     """Watertight test of triangles `(S, 3, 3)` against one ray: `(hit, t, u, v)`, each
     `(S,)`; `hit` where `t` lies in the open interval `(t_lo, t_hi)`."""
-    ok, t, e1, e2, det = _edges(ray, (tris[:, 0], tris[:, 1], tris[:, 2]))
+    ok, t, e1, e2, det = _edges(ray.proj, (tris[:, 0], tris[:, 1], tris[:, 2]))
     safe_det = jnp.where(ok, det, 1.0)
     ok = ok & (t > t_lo) & (t < t_hi)
     return ok, t, e1 / safe_det, e2 / safe_det
 
 
-def _distances(ray: _Ray, corners, t_lo, t_hi):
+def _distances(proj: _Projection, corners, t_lo, t_hi):
     """The ray parameter of each triangle hit with `t` in `(t_lo, t_hi)`, `inf` elsewhere:
     the same test as `_triangles`, written so that its one output is the only user of the
     division (XLA then fuses the whole test into one elementwise kernel; a division with
     several users splits it into kernels that each recompute the edge functions)."""
-    ok, t, _, _, _ = _edges(ray, corners)
+    ok, t, _, _, _ = _edges(proj, corners)
     t = jnp.where(ok, t, jnp.inf)
     return jnp.where((t > t_lo) & (t < t_hi), t, jnp.inf)
 
@@ -665,12 +680,18 @@ def _chunks(tris):
     return jnp.concatenate([tris, pad]).reshape(count, size, 3, 3)
 
 
-def _chunk_distances(ray: _Ray, chunk, t_lo, t_hi):
+def _projections(o, d):
+    """The `_Projection` of each ray `(N,)`: nine `(N,)` arrays, so that the `(S, N)` kernel
+    reads each per-ray scalar as one contiguous row rather than picking it per element."""
+    return jax.vmap(_prepare_ray)(o, d).proj
+
+
+def _chunk_distances(proj: _Projection, chunk, t_lo, t_hi):
     """`_distances` of one chunk `(S, 3, 3)` against all rays `(N,)`: `(S, N)`, triangles on
     the leading axis, so that the reductions over them run along contiguous rows of rays
     (XLA:CPU vectorises those; a reduction over a trailing axis runs one ray at a time)."""
     corners = tuple(chunk[:, None, c] for c in range(3))  # (S, 1, 3) each
-    return _distances(ray, corners, t_lo, t_hi)
+    return _distances(proj, corners, t_lo, t_hi)
 
 
 def _all_closest(tris, o, d, t_lo, t_hi) -> Hit:
@@ -678,14 +699,14 @@ def _all_closest(tris, o, d, t_lo, t_hi) -> Hit:
     distance and the lowest index reaching it per chunk, a later chunk replacing it only
     when strictly closer; `u, v` are then recomputed for the winning triangle alone."""
     n = o.shape[0]
-    ray = jax.vmap(_prepare_ray)(o, d)
+    proj = _projections(o, d)
     chunks = _chunks(tris)
     size = chunks.shape[1]
     rows = jax.lax.broadcasted_iota(jnp.int32, (size, n), 0)
 
     def body(i, carry):
         best_t, best = carry
-        t = _chunk_distances(ray, chunks[i], t_lo, best_t)
+        t = _chunk_distances(proj, chunks[i], t_lo, best_t)
         nearest = jnp.min(t, axis=0)
         k = jnp.min(jnp.where(t == nearest, rows, size), axis=0) + i * size
         closer = nearest < best_t
@@ -698,6 +719,7 @@ def _all_closest(tris, o, d, t_lo, t_hi) -> Hit:
         best_t, best = jax.lax.fori_loop(0, chunks.shape[0], body, init)
     found = best >= 0
     winner = tris[jnp.maximum(best, 0)][:, None]  # (N, 1, 3, 3)
+    ray = _Ray(o, jnp.zeros_like(o), proj)  # _triangles reads only the projection
     _, _, u, v = jax.vmap(_triangles)(ray, winner, t_lo, t_hi)
     zero = jnp.zeros((), u.dtype)
     return Hit(jnp.where(found, best_t, jnp.inf), best, jnp.where(found, u[:, 0], zero),
@@ -706,11 +728,11 @@ def _all_closest(tris, o, d, t_lo, t_hi) -> Hit:
 
 def _all_occluded(tris, o, d, t_lo, t_hi):
     """Whether rays `(N,)` hit any triangle, by testing every triangle, `CHUNK` at a time."""
-    ray = jax.vmap(_prepare_ray)(o, d)
+    proj = _projections(o, d)
     chunks = _chunks(tris)
 
     def body(i, found):
-        t = _chunk_distances(ray, chunks[i], t_lo, t_hi)
+        t = _chunk_distances(proj, chunks[i], t_lo, t_hi)
         return found | (jnp.min(t, axis=0) < jnp.inf)
 
     init = jnp.zeros(o.shape[:1], bool)

@@ -35,6 +35,7 @@ import jax.numpy as jnp
 
 from . import bvh as bvh_mod
 from . import lights as lights_mod
+from . import rng
 from .integrator import AbstractIntegrator, PixelSamples, Rays
 from .lights import LightSet
 from .material_table import MaterialTable
@@ -59,7 +60,7 @@ def estimate_direct(
 
     - `lights`, `materials`, `tree`: the scene's light set, material table and BVH.
     - `surf`: shading points (`renderer.surface.Surface`, batch `(N,)`).
-    - `key`: PRNG key (three uniforms per point and light type).
+    - `key`: PRNG key (three uniforms per point and light type, `renderer.rng.uniform`).
     - `shadows`: whether to trace shadow rays (static).
     - `mis`: weight each non-delta sample by `power_heuristic(pdf_light, pdf_brdf)` against
       the material's own sampling density of the same direction (static; `renderer.path`
@@ -69,31 +70,36 @@ def estimate_direct(
     """
     kinds = lights.kinds
     n = surf.p.shape[0]
-    u = jax.random.uniform(key, (len(kinds), n, 3), dtype=surf.p.dtype)
-    samples = [
-        lights_mod.sample(lights, kind, surf.p, u[k], surf.ns) for k, kind in enumerate(kinds)
-    ]
-    wi = jnp.concatenate([s.wi for s in samples])
-    every = _tiled(surf, len(kinds))  # (K·N,) layout: light type major
-    wi_local = every.to_local(wi)
-    wo_local = every.to_local(every.wo)
-    f = materials.eval(every.material, wi_local, wo_local)
-    weight = jnp.concatenate([s.weight for s in samples])
-    contrib = f * jnp.maximum(wi_local[:, 2], 0.0)[:, None] * weight
-    if mis:
-        pdf_light = jnp.concatenate([s.pdf for s in samples])
-        delta = jnp.concatenate([s.delta for s in samples])
-        pdf_brdf = materials.pdf(every.material, wi_local, wo_local)
-        contrib = contrib * jnp.where(delta, 1.0, power_heuristic(pdf_light, pdf_brdf))[:, None]
-    active = every.hit & jnp.any(contrib > 0, axis=-1)
+    with jax.named_scope("light_sample"):
+        u = rng.uniform(key, (len(kinds), n, 3), surf.p.dtype)
+        samples = [
+            lights_mod.sample(lights, kind, surf.p, u[k], surf.ns)
+            for k, kind in enumerate(kinds)
+        ]
+    with jax.named_scope("brdf_eval"):
+        wi = jnp.concatenate([s.wi for s in samples])
+        every = _tiled(surf, len(kinds))  # (K·N,) layout: light type major
+        wi_local = every.to_local(wi)
+        wo_local = every.to_local(every.wo)
+        f = materials.eval(every.material, wi_local, wo_local)
+        weight = jnp.concatenate([s.weight for s in samples])
+        contrib = f * jnp.maximum(wi_local[:, 2], 0.0)[:, None] * weight
+        if mis:
+            pdf_light = jnp.concatenate([s.pdf for s in samples])
+            delta = jnp.concatenate([s.delta for s in samples])
+            pdf_brdf = materials.pdf(every.material, wi_local, wo_local)
+            contrib = contrib * jnp.where(delta, 1.0,
+                                          power_heuristic(pdf_light, pdf_brdf))[:, None]
+        active = every.hit & jnp.any(contrib > 0, axis=-1)
     if shadows:
-        origins, directions, tmax = shadow_rays(every, wi, jnp.concatenate(
-            [s.distance for s in samples]))
-        tmax = jnp.where(active, tmax, 0.0)
-        blocked = bvh_mod.occluded(tree, origins, directions, tmax) | lights_mod.occluded(
-            lights, origins, directions, tmax
-        )
-        active = active & ~blocked
+        with jax.named_scope("shadow_rays"):
+            origins, directions, tmax = shadow_rays(every, wi, jnp.concatenate(
+                [s.distance for s in samples]))
+            tmax = jnp.where(active, tmax, 0.0)
+            blocked = bvh_mod.occluded(tree, origins, directions, tmax) | lights_mod.occluded(
+                lights, origins, directions, tmax
+            )
+            active = active & ~blocked
     contrib = jnp.where(active[:, None], contrib, 0.0)
     return contrib.reshape(len(kinds), n, 3).sum(axis=0)
 
@@ -152,7 +158,7 @@ class DirectIntegrator(AbstractIntegrator):
             reflected = estimate_direct(self.lights, self.materials, self.tree, surf, key_light,
                                         shadows=self.shadows)
             radiance = jnp.where(surf.hit[:, None], emission + reflected, 0.0)
-            u = jax.random.uniform(key_albedo, (o.shape[0], 2), dtype=o.dtype)
+            u = rng.uniform(key_albedo, (o.shape[0], 2), o.dtype)
             _, _, weight = self.materials.sample(surf.material, surf.to_local(surf.wo), u)
             albedo = jnp.where(surf.hit[:, None], weight, 0.0)
             normal = jnp.where(surf.hit[:, None], surf.ns, 0.0)

@@ -44,8 +44,24 @@ second after compilation:
 
 The megakernel loses because every nested `while_loop` of a `vmap`ped path runs until its
 slowest lane is done; the lock-step wavefront spends the Russian-roulette tail on finished
-paths. Whatever the design, the BVH traversals take about 85 % of the time
-(`benchmarks/bench_path.py`).
+paths. With the BVH traversal, whatever the design, the traversals took about 85 % of the
+time (`benchmarks/bench_path.py`).
+
+**Speed on XLA:CPU, measured** (Cornell box, `max_depth = 8`, samples per second after
+compilation, each step against the previous one in the same run of one script; the machine
+is shared, so rates of different runs differ by up to 2x):
+
+| step | effect |
+| --- | --- |
+| scenes of <= 512 triangles tested against every triangle (`renderer.bvh`) | 43 000 → 203 000 (256 × 256 × 4 spp, 32768 lanes) |
+| 4096 lanes instead of 32768: each stage's per-lane arrays stay in the caches | 200 000 → 465 000 |
+| random numbers by `renderer.rng` (integer hash) instead of Threefry | 19 % less time at 8192 lanes |
+| BRDF samples' direction materialised once (`renderer.material_table`) | 17 % less time at 8192 lanes |
+| 8192 lanes (after the two above; 4096: 518 000, 16384: 548 000) | 563 000 (256 × 256 × 2 spp) |
+
+At 8192 lanes a bounce runs about 450 XLA kernels; `jax.profiler` shows the cores busy
+about half of the wall time, the rest being the dispatch of those kernels. Each stage of
+`_bounce` is a named scope, so that a profile attributes its kernels.
 
 **Conventions.** World frame and units of `renderer.scene`; `renderer.surface` gives the
 local shading frame (normal `+z`, `wi` towards the light, `wo` towards the viewer) and
@@ -70,6 +86,7 @@ import jax.numpy as jnp
 
 from . import bvh as bvh_mod
 from . import lights as lights_mod
+from . import rng
 from .direct import estimate_direct, power_heuristic
 from .integrator import AbstractIntegrator, PixelSamples, Rays
 from .lights import LightSet
@@ -79,7 +96,12 @@ from .surface import Surface, surface_at
 
 RR_DEPTH = 5
 RR_MAX = 0.95
-LANES = 1 << 15
+
+
+def default_lanes() -> int:
+    """Paths in flight: 8192 on a CPU (the per-lane arrays of each stage then stay in the
+    cores' caches; see the module docstring), 65536 on an accelerator."""
+    return 8192 if jax.default_backend() == "cpu" else 1 << 16
 
 
 class _State(NamedTuple):
@@ -128,7 +150,7 @@ class PathIntegrator(AbstractIntegrator):
     @classmethod
     def from_scene(cls, scene: Scene, tree: bvh_mod.BVH, *, max_depth: int = -1,
                    rr_depth: int = RR_DEPTH, hide_emitters: bool = False,
-                   lanes: int = LANES) -> PathIntegrator:
+                   lanes: int | None = None) -> PathIntegrator:
         """The integrator for `scene` and its BVH `tree`.
 
         **Arguments:**
@@ -136,14 +158,15 @@ class PathIntegrator(AbstractIntegrator):
         - `max_depth`: longest path (segments), Mitsuba's meaning; -1 for unbounded.
         - `rr_depth`: depth from which Russian roulette may end paths (>= 1).
         - `hide_emitters`: camera rays do not see emitters (nor the environment).
-        - `lanes`: paths in flight at once (see the module docstring).
+        - `lanes`: paths in flight at once (default `default_lanes()`; module docstring).
         """
         if max_depth == 0 or max_depth < -1:
             raise ValueError(f"max_depth must be -1 or >= 1, got {max_depth}")
         if rr_depth < 1:
             raise ValueError(f"rr_depth must be >= 1, got {rr_depth}")
         return cls(tree, scene.geometry, LightSet.from_scene(scene),
-                   MaterialTable.from_scene(scene), max_depth, rr_depth, hide_emitters, lanes)
+                   MaterialTable.from_scene(scene), max_depth, rr_depth, hide_emitters,
+                   lanes or default_lanes())
 
     # -- emission found by the rays ---------------------------------------------------------
     def _emission_weight(self, s: _State, light_pdf):
@@ -182,34 +205,43 @@ class PathIntegrator(AbstractIntegrator):
 
     # -- one bounce -----------------------------------------------------------------------------
     def _bounce(self, s: _State, key) -> _State:
-        key_light, key_bsdf, key_rr = jax.random.split(key, 3)
+        """One iteration of the bounce loop for every lane. Its stages are named scopes
+        (`intersect`, `surface`, `emission`, `nee`, `bsdf`, `roulette`), so that a profile of
+        the compiled loop (`jax.profiler`) attributes each kernel to its stage."""
+        key_light, key_bsdf = jax.random.split(key)
         n = s.active.shape[0]
-        tmax = jnp.where(s.active, s.tmax, 0.0)
-        hit = bvh_mod.intersect(self.tree, s.origin, s.direction, s.tmin, tmax)
-        surf = surface_at(self.geometry, hit, s.origin, s.direction)
-        found, shape_hit = self._found_emission(s, surf)
-        radiance = s.radiance + found
+        u = rng.uniform(key_bsdf, (n, 3), s.origin.dtype)  # BRDF sample (2), roulette (1)
+        with jax.named_scope("intersect"):
+            tmax = jnp.where(s.active, s.tmax, 0.0)
+            hit = bvh_mod.intersect(self.tree, s.origin, s.direction, s.tmin, tmax)
+        with jax.named_scope("surface"):
+            surf = surface_at(self.geometry, hit, s.origin, s.direction)
+        with jax.named_scope("emission"):
+            found, shape_hit = self._found_emission(s, surf)
+            radiance = s.radiance + found
         at_surface = s.active & surf.hit & ~shape_hit
         more = s.depth + 1 < self.max_depth if self.max_depth > 0 else True
         go_on = at_surface & more
-        wo_local = surf.to_local(surf.wo)
         if self.lights.kinds:
-            direct = estimate_direct(self.lights, self.materials, self.tree,
-                                     surf._replace(hit=go_on), key_light, shadows=True,
-                                     mis=True)
-            radiance = radiance + s.throughput * direct
-        u = jax.random.uniform(key_bsdf, (n, 2), dtype=s.origin.dtype)
-        wi_local, pdf, weight = self.materials.sample(surf.material, wo_local, u)
-        wi = surf.to_world(wi_local)
-        throughput = s.throughput * weight
-        peak = jnp.max(throughput, axis=-1)
-        active = go_on & (pdf > 0) & (peak > 0)
-        q = jnp.minimum(peak, RR_MAX)
-        roulette = s.depth + 1 >= self.rr_depth
-        survive = jax.random.uniform(key_rr, (n,), dtype=q.dtype) < q
-        active = active & (~roulette | survive)
-        scale = jnp.where(roulette & (q > 0), 1.0 / jnp.where(q > 0, q, 1.0), 1.0)
-        throughput = throughput * scale[:, None]
+            with jax.named_scope("nee"):
+                direct = estimate_direct(self.lights, self.materials, self.tree,
+                                         surf._replace(hit=go_on), key_light, shadows=True,
+                                         mis=True)
+                radiance = radiance + s.throughput * direct
+        with jax.named_scope("bsdf"):
+            wo_local = surf.to_local(surf.wo)
+            wi_local, pdf, weight = self.materials.sample(surf.material, wo_local, u[:, :2])
+            wi = surf.to_world(wi_local)
+            throughput = s.throughput * weight
+        with jax.named_scope("roulette"):
+            peak = jnp.max(throughput, axis=-1)
+            active = go_on & (pdf > 0) & (peak > 0)
+            q = jnp.minimum(peak, RR_MAX)
+            roulette = s.depth + 1 >= self.rr_depth
+            survive = u[:, 2] < q
+            active = active & (~roulette | survive)
+            scale = jnp.where(roulette & (q > 0), 1.0 / jnp.where(q > 0, q, 1.0), 1.0)
+            throughput = throughput * scale[:, None]
         first = s.depth == 0
         first3 = first[:, None]
         return _State(
@@ -254,6 +286,11 @@ class PathIntegrator(AbstractIntegrator):
         def body(carry):
             s, ids, nxt, out, k = carry
             s = self._bounce(s, jax.random.fold_in(key, k))
+            with jax.named_scope("regenerate"):
+                s, ids, nxt, out = regenerate(s, ids, nxt, out)
+            return s, ids, nxt, out, k + 1
+
+        def regenerate(s, ids, nxt, out):
             done = ~s.active & (ids >= 0)
             target = jnp.where(done, ids, n)  # out of range: dropped
             out = PixelSamples(*(o.at[target].set(v, mode="drop") for o, v in
@@ -262,7 +299,7 @@ class PathIntegrator(AbstractIntegrator):
             refill = done & (new < n)
             s = _select(refill, self._fresh(rays, jnp.minimum(new, n - 1)), s)
             ids = jnp.where(refill, new, jnp.where(done, -1, ids))
-            return s, ids, nxt + jnp.sum(done, dtype=jnp.int32), out, k + 1
+            return s, ids, nxt + jnp.sum(done, dtype=jnp.int32), out
 
         carry = (self._fresh(rays, ids), ids, jnp.array(lanes, jnp.int32), out,
                  jnp.array(0, jnp.int32))
