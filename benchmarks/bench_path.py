@@ -14,8 +14,10 @@ At `--size` × `--size` (default 256) and `max_depth = 8`:
    renderer, and the ratio of our fitted time to Mitsuba's is taken at the geometric middle
    of the error range both cover (`ratio_at_errors` lists it at each of our errors too);
 4. a **profile** of one bounce of our bounce loop on the Cornell box's own paths: the time
-   of the whole bounce, of its closest-hit traversal and of its shadow-ray traversal, and
-   the traversals' share;
+   of the whole bounce, of its closest-hit intersection and of its shadow rays, and their
+   share; and `profile.stages`, the share of each stage of the bounce (named scopes) in the
+   kernel time of the compiled loop under `jax.profiler`, with the busy fraction of the
+   threads;
 5. the plot of error against time for both, written to `--plot` (PNG).
 
 Run: `.venv/bin/python benchmarks/bench_path.py [--size 256] [--plot bench_path.png]`
@@ -25,10 +27,12 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import time
 from pathlib import Path
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -82,25 +86,33 @@ def equal_error_ratio(ours_pts, mitsuba_pts) -> dict:
     }
 
 
-def profile_bounce(scene, tree, size: int, lanes: int) -> dict:
+STAGES = ("intersect", "surface", "emission", "light_sample", "brdf_eval", "shadow_rays",
+          "bsdf", "roulette", "regenerate")
+"""Named scopes of `PathIntegrator._bounce`, `estimate_direct` and `li` (innermost first
+where they nest: `shadow_rays` lies inside `nee`)."""
+
+
+def profile_bounce(scene, tree, size: int) -> dict:
     """Seconds of one bounce of the loop for `lanes` paths after their first hit, and of
-    the traversals it runs (closest hit of the next rays, shadow rays)."""
+    the intersections it runs (closest hit of the next rays, shadow rays), every array
+    passed as an argument (closure constants would be compiled into the program)."""
     integrator = PathIntegrator.from_scene(scene, tree, max_depth=MAX_DEPTH)
+    lanes = integrator.lanes
     spp = max(lanes // (size * size), 1)
     o, d, tmin, tmax = generate_rays(scene.camera, size, size, jax.random.key(0), spp=spp)
     rays = Rays(o.reshape(-1, 3)[:lanes], d.reshape(-1, 3)[:lanes], tmin.reshape(-1)[:lanes],
                 tmax.reshape(-1)[:lanes])
     state = integrator._fresh(rays, jnp.arange(rays.origins.shape[0]))
-    bounce = jax.jit(lambda s, k: integrator._bounce(s, k))
-    state = bounce(state, jax.random.key(1))  # the paths after their first bounce
+    bounce = eqx.filter_jit(lambda it, s, k: it._bounce(s, k))
+    state = bounce(integrator, state, jax.random.key(1))  # the paths after their first bounce
     hit = bvh.intersect(tree, state.origin, state.direction)
     surf = surface_at(scene.geometry, hit, state.origin, state.direction)
     shadow = jax.random.normal(jax.random.key(2), surf.p.shape)
     shadow = shadow * jnp.sign(jnp.sum(shadow * surf.ng, -1, keepdims=True))
-    closest = jax.jit(lambda o, d: bvh.intersect(tree, o, d))
-    anyhit = jax.jit(lambda o, d: bvh.occluded(tree, o, d, 10.0))
+    closest = jax.jit(lambda t, o, d: bvh.intersect(t, o, d))
+    anyhit = jax.jit(lambda t, o, d: bvh.occluded(t, o, d, 10.0))
 
-    def best(fn, *args, repeat=3):
+    def best(fn, *args, repeat=5):
         jax.block_until_ready(fn(*args))
         times = []
         for _ in range(repeat):
@@ -109,12 +121,58 @@ def profile_bounce(scene, tree, size: int, lanes: int) -> dict:
             times.append(time.perf_counter() - start)
         return min(times)
 
-    t_bounce = best(bounce, state, jax.random.key(3))
-    t_closest = best(closest, state.origin, state.direction)
-    t_shadow = best(anyhit, surf.spawn(shadow), shadow)
-    return {"lanes": int(rays.origins.shape[0]), "bounce_s": t_bounce,
-            "closest_hit_s": t_closest, "shadow_rays_s": t_shadow,
-            "traversal_fraction": (t_closest + t_shadow) / t_bounce}
+    t_bounce = best(bounce, integrator, state, jax.random.key(3))
+    t_closest = best(closest, tree, state.origin, state.direction)
+    t_shadow = best(anyhit, tree, surf.spawn(shadow), shadow)
+    return {"lanes": int(rays.origins.shape[0]),
+            "intersector": "all triangles" if tree.all_triangles else "bvh",
+            "bounce_s": t_bounce, "closest_hit_s": t_closest, "shadow_rays_s": t_shadow,
+            "traversal_fraction": (t_closest + t_shadow) / t_bounce,
+            "stages": profile_stages(scene, tree, size)}
+
+
+def profile_stages(scene, tree, size: int) -> dict:
+    """Share of each stage (`STAGES`) in the kernel time of the compiled bounce loop: one
+    camera ray per pixel traced under `jax.profiler`, every XLA kernel's time attributed to
+    the named scope of its root instruction (from the compiled HLO's `op_name`). Also the
+    kernel events and the busy fraction: kernel time over wall time times CPU cores."""
+    import collections
+    import re
+    import tempfile
+
+    integrator = PathIntegrator.from_scene(scene, tree, max_depth=MAX_DEPTH)
+    o, d, tmin, tmax = generate_rays(scene.camera, size, size, jax.random.key(0))
+    rays = Rays(o.reshape(-1, 3), d.reshape(-1, 3), tmin.reshape(-1), tmax.reshape(-1))
+    dyn, static = eqx.partition(integrator, eqx.is_array)
+    fn = jax.jit(lambda dy, r, k: eqx.combine(dy, static).li(r, k))
+    compiled = fn.lower(dyn, rays, jax.random.key(1)).compile()
+    scope_of = {}
+    for line in compiled.as_text().split("\n"):
+        m = re.match(r"\s*(?:ROOT )?%(\S+) = .*op_name=\"([^\"]+)\"", line)
+        if m:
+            scope_of[m.group(1)] = next((s for s in STAGES if f"/{s}/" in m.group(2) + "/"),
+                                        "other")
+    jax.block_until_ready(compiled(dyn, rays, jax.random.key(1)))
+    with tempfile.TemporaryDirectory() as folder:
+        with jax.profiler.trace(folder):
+            start = time.perf_counter()
+            jax.block_until_ready(compiled(dyn, rays, jax.random.key(2)))
+            wall = time.perf_counter() - start
+        data = jax.profiler.ProfileData.from_file(
+            str(next(Path(folder).rglob("*.xplane.pb"))))
+    per_stage, kernels = collections.Counter(), 0
+    for plane in data.planes:
+        for line in plane.lines:
+            for event in line.events:
+                if event.name in scope_of:
+                    per_stage[scope_of[event.name]] += event.duration_ns
+                    kernels += 1
+    total = sum(per_stage.values())
+    cores = os.cpu_count() or 1
+    return {"rays": int(rays.origins.shape[0]), "wall_s": wall, "kernel_s": total / 1e9,
+            "cores": cores, "busy_fraction": total / 1e9 / (wall * cores),
+            "kernel_events": kernels,
+            "share": {k: round(v / total, 3) for k, v in per_stage.most_common()}}
 
 
 def plot(path: Path, ours_pts, mitsuba_pts, size: int) -> None:
@@ -176,8 +234,7 @@ def main() -> None:
                       "render_s": reference_s},
         "curve": rows,
         "equal_error_time_ratio": ratio,
-        "profile": profile_bounce(scene, tree, size, PathIntegrator.from_scene(
-            scene, tree).lanes),
+        "profile": profile_bounce(scene, tree, size),
         "plot": str(args.plot),
         "machine": {"platform": platform.platform(), "jax": jax.__version__,
                     "backend": jax.default_backend()},

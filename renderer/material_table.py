@@ -91,6 +91,7 @@ class MaterialTable(eqx.Module):
         `AbstractBRDF.sample` computes. The barrier keeps XLA:CPU from re-deriving `wi`
         (with its `sin`/`cos`) inside each of the kernels that consume it (six of them for
         the Lambertian's cosine-weighted sample in the path tracer's bounce). Measured on
-        the Cornell box path tracer, 8192 lanes: 17 % less time per sample; the BRDF-sampling
-        stage fell from 23 % to 11 % of the kernel time of a bounce."""
+        the Cornell box path tracer, 8192 lanes: 17 % less time per sample (the same code
+        without the barrier gains nothing); the BRDF-sampling stage fell from 23 % to 11 %
+        of the kernel time of a bounce."""
         return self._per_group(material, _sample_once, wo, u)

@@ -58,6 +58,7 @@ is shared, so rates of different runs differ by up to 2x):
 | random numbers by `renderer.rng` (integer hash) instead of Threefry | 19 % less time at 8192 lanes |
 | BRDF samples' direction materialised once (`renderer.material_table`) | 17 % less time at 8192 lanes |
 | 8192 lanes (after the two above; 4096: 518 000, 16384: 548 000) | 563 000 (256 × 256 × 2 spp) |
+| shading normal interpolated elementwise, not by an einsum (`renderer.surface`) | 585 000 → 642 000 |
 
 At 8192 lanes a bounce runs about 450 XLA kernels; `jax.profiler` shows the cores busy
 about half of the wall time, the rest being the dispatch of those kernels. Each stage of

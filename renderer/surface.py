@@ -85,7 +85,12 @@ def surface_at(geometry: Geometry, hit: Hit, origins, directions) -> Surface:
     t = jnp.where(ok, hit.t, 0.0)
     p = origins + t[..., None] * directions
     ng = frame.normalize(jnp.cross(v[..., 1, :] - v[..., 0, :], v[..., 2, :] - v[..., 0, :]))
-    ns = frame.normalize(jnp.einsum("...k,...kc->...c", bary, geometry.normals[tri]))
+    n = geometry.normals[tri]
+    w0 = (1.0 - hit.u - hit.v)[..., None]
+    # Written out rather than an einsum: XLA:CPU lowers that to a batched dot fed by a stack
+    # of the barycentrics, a kernel that recomputed their intersection test per component.
+    ns = frame.normalize(w0 * n[..., 0, :] + hit.u[..., None] * n[..., 1, :]
+                         + hit.v[..., None] * n[..., 2, :])
     front = jnp.sum(directions * ng, -1) < 0
     flip = (~front & geometry.double_sided[tri])[..., None]
     return Surface(
