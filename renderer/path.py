@@ -60,7 +60,9 @@ is shared, so rates of different runs differ by up to 2x):
 | 8192 lanes (after the two above; 4096: 518 000, 16384: 548 000) | 563 000 (256 × 256 × 2 spp) |
 | shading normal interpolated elementwise, not by an einsum (`renderer.surface`) | 585 000 → 642 000 |
 
-At 8192 lanes a bounce runs about 450 XLA kernels; `jax.profiler` shows the cores busy
+`benchmarks/bench_path.py` after these steps: 0.65 M samples per second against Mitsuba's
+2.6 M (`llvm_ad_rgb`), at the same error per sample; equal-error time ratio 3.94 (67.6
+before). At 8192 lanes a bounce runs about 450 XLA kernels; `jax.profiler` shows the cores busy
 about half of the wall time, the rest being the dispatch of those kernels. Each stage of
 `_bounce` is a named scope, so that a profile attributes its kernels.
 
