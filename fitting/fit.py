@@ -4,12 +4,13 @@ A fit minimises one loss of `fitting.losses` over the model's parameters in unco
 coordinates (`fitting.parametrize`), from several starting points, and keeps the best.
 
 **One compiled solve.** For the JAX and optimistix solvers, the solves of every start of
-every sample set run in one program, jit-compiled ahead of time once per (model, loss,
-solver, sample size class, starts, batch size) and cached in memory (and on disk with
+a group of sample sets run in one program, jit-compiled ahead of time once per (model,
+loss, solver, sample size class, starts) and cached in memory (and on disk with
 `brdf.compilation_cache`): sample sets are padded with zero-weight samples to a size class
-(`size_class`), so the 2nd, 3rd, ... fit of the same shape pays no compile time. Small
-problems are vectorised side by side (`lanes_for`); large ones run one after the other, each
-to its own convergence, since a vectorised loop runs until its slowest member converges.
+(`size_class`), so the 2nd, 3rd, ... fit of the same shape pays no compile time, however
+many sets it has. Small problems are vectorised side by side (`lanes_for` sets per group);
+large ones run one after the other, each to its own convergence, since a vectorised loop
+runs until its slowest member converges.
 
 **Speed** (`benchmarks/bench_fit.py`): the model is evaluated in component-major memory
 order (`_model_values`); the `lm` solver accumulates its normal equations over chunks of
@@ -279,11 +280,13 @@ def _make_lsq(param: Parametrization, loss: str, solver_name: str, max_steps: in
         losses, sigma, rank = _diagnostics(param, ys[best], normal, data)
         return ys[best], objs[best], steps[best], codes[best], losses, sigma, rank
 
-    def all_sets(y0s, data):
-        lanes = lanes_for(data.weight.shape[1] * y0s.shape[1], y0s.shape[0])
-        return _map(one_set, (y0s, data), lanes)
+    def group(y0s, data):
+        if y0s.shape[0] == 1:
+            first = jax.tree_util.tree_map(lambda a: a[0], data)
+            return jax.tree_util.tree_map(lambda a: a[None], one_set((y0s[0], first)))
+        return jax.vmap(lambda y, d: one_set((y, d)))(y0s, data)
 
-    return jax.jit(all_sets)
+    return jax.jit(group)
 
 
 def _make_objective(param: Parametrization, loss: str):
@@ -400,11 +403,34 @@ def fit_batch(
 
 
 def _run_lsq(param, loss, solver, max_steps, y0s, data, coarse=1):
-    key = ("lsq", param.spec.name, loss, solver, max_steps, coarse, y0s.shape, data.wi.shape)
+    """Solve every set of the batch with the compiled solve of a group of `lanes_for` sets
+    side by side (one set for large problems): the compile depends on the model, loss,
+    solver, size class and starts, and on the number of sets only while it is below the
+    group size. The batch is padded to whole groups by repeating its last set; groups are
+    dispatched without waiting."""
+    batch = y0s.shape[0]
+    lanes = lanes_for(data.weight.shape[1] * y0s.shape[1], batch)
+    groups = -(-batch // lanes)
+    pad = groups * lanes - batch
+
+    def padded(a):
+        return jnp.concatenate([a, jnp.repeat(a[-1:], pad, axis=0)]) if pad else a
+
+    y0s, data = padded(y0s), jax.tree_util.tree_map(padded, data)
+
+    def part(a, g):
+        return a[g * lanes : (g + 1) * lanes]
+
+    first = (part(y0s, 0), jax.tree_util.tree_map(lambda a: part(a, 0), data))
+    key = ("lsq", param.spec.name, loss, solver, max_steps, coarse, first[0].shape,
+           first[1].wi.shape)
     compiled, t_compile = _compiled(
-        key, lambda: _make_lsq(param, loss, solver, max_steps, coarse), y0s, data)
+        key, lambda: _make_lsq(param, loss, solver, max_steps, coarse), *first)
     t0 = time.perf_counter()
-    out = jax.block_until_ready(compiled(y0s, data))
+    outs = [compiled(part(y0s, g), jax.tree_util.tree_map(lambda a, g=g: part(a, g), data))
+            for g in range(groups)]
+    out = jax.tree_util.tree_map(lambda *parts: jnp.concatenate(parts)[:batch], *outs)
+    out = jax.block_until_ready(out)
     return out, t_compile, time.perf_counter() - t0
 
 

@@ -161,9 +161,14 @@ def test_batch_matches_single_fits_and_compiles_once():
     batch = fit_batch("lambert", sets, starts=2, size=SIZE)
     again = fit_batch("lambert", sets, starts=2, size=SIZE)
     assert again[0].time_compile == 0.0
-    for s, b in zip(sets, batch, strict=True):
+    # a different number of sets of this size runs the same compiled group solve
+    more = fit_batch("lambert", sets + sets[:2], starts=2, size=SIZE)
+    assert more[0].time_compile == 0.0
+    for s, b, m in zip(sets, batch, more, strict=False):
         single = fit("lambert", s, starts=2, size=SIZE)
+        assert single.time_compile == 0.0
         np.testing.assert_allclose(single.params["albedo"], b.params["albedo"], rtol=1e-5)
+        np.testing.assert_allclose(m.params["albedo"], b.params["albedo"], rtol=1e-5)
 
 
 def test_fit_result_json_round_trip(tmp_path):
