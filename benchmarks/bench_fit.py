@@ -6,7 +6,8 @@ unconstrained coordinates (log alpha, logit f0) and the same starting point, in 
 
 - (a) one fit: `fitting.fit(..., solver="lm", starts=1)` against
   `scipy.optimize.least_squares(method="lm")` with a finite-difference Jacobian (what a user
-  writes by hand); times exclude the compile, which is reported separately.
+  writes by hand); times exclude the compile, which is reported separately (it is the same
+  compiled solve as (b)'s, so (b)'s cold compile).
 - (b) 64 materials: 64 sequential SciPy fits against one batched `fit_batch`, the batched
   time **including** its compile: cold (a fresh persistent compilation cache), and again
   with the compiled solve read back from that disk cache (what a second `brdf-fit fit` of
@@ -85,23 +86,22 @@ def _timed_batch(sets):
 
 
 def main():
-    # A fresh persistent compilation cache: the first compile of each shape is cold, and
-    # (b) is then repeated with the in-memory cache cleared, compiling from the disk cache,
-    # as a second `brdf-fit fit` run of the same shapes does.
+    # A fresh persistent compilation cache: the first compile is cold; (b) is then repeated
+    # with the in-memory cache cleared, compiling from the disk cache, as a second
+    # `brdf-fit fit` run of the same shapes does. A single fit and a batch of the same size
+    # run the same compiled group solve (`fitting.fit`), so (a) reports (b)'s cold compile.
     enable_compilation_cache(tempfile.mkdtemp(prefix="bench-fit-jax-"), min_compile_seconds=0)
     plan = plans.uniform(COUNT, seed=0)
     one = measure_eval(conductor(5), plan)
     y0 = np.array([np.log(0.1), 0.0, 0.0, 0.0])  # the registry defaults: alpha 0.1, f0 0.5
+    sets = [measure_eval(conductor(i), plan) for i in range(64)]
 
-    clear_cache()
-    ours = fit("ggx", one, loss="log", solver="lm", starts=1)
-    ours_again = _median_fit(one)  # compiled: run only
+    batched, batch_time = _timed_batch(sets)
+    warm, warm_time = _timed_batch(sets)
+    ours = _median_fit(one)  # compiled: run only
     scipy_runs = sorted((scipy_fit(one, y0) for _ in range(3)), key=lambda t: t[0])
     scipy_time, scipy_loss, _ = scipy_runs[1]
 
-    sets = [measure_eval(conductor(i), plan) for i in range(64)]
-    batched, batch_time = _timed_batch(sets)
-    warm, warm_time = _timed_batch(sets)
     scipy_total, scipy_losses = 0.0, []
     for s in sets:
         t, loss, _ = scipy_fit(s, y0)
@@ -116,16 +116,16 @@ def main():
         "model": "ggx",
         "loss": "log",
         "one_fit": {
-            "ours_run_s": ours_again.time_run,
-            "ours_compile_s": ours.time_compile,
-            "ours_steps": ours_again.iterations,
-            "ours_loss": ours_again.value,
-            "ours_alpha": ours_again.params["alpha"],
+            "ours_run_s": ours.time_run,
+            "ours_compile_s": batched[0].time_compile,
+            "ours_steps": ours.iterations,
+            "ours_loss": ours.value,
+            "ours_alpha": ours.params["alpha"],
             "scipy_s": scipy_time,
             "scipy_loss": scipy_loss,
-            "speedup_excluding_compile": scipy_time / ours_again.time_run,
+            "speedup_excluding_compile": scipy_time / ours.time_run,
             "target": 5.0,
-            "loss_not_worse": ours_again.value <= scipy_loss * (1 + 1e-3),
+            "loss_not_worse": ours.value <= scipy_loss * (1 + 1e-3),
         },
         "batch_64": {
             "ours_total_s_including_compile": batch_time,
