@@ -55,9 +55,11 @@ triangles (or with `all_triangles=True`) keeps them in a flat `triangles (T, 3, 
 the caller's order, and `intersect` and `occluded` test every ray against every triangle
 instead of traversing (`all_triangles` is static: a scene compiles one of the two). The test
 runs `CHUNK` triangles at a time as one `(chunk, rays)` elementwise kernel whose one output
-is the hit distance (`inf` on a miss), then reductions over the chunk axis: least distance,
-the lowest triangle index reaching it, or whether any is finite; the barycentrics are
-recomputed for the winning triangle only. Measured on this 2-core shared CPU (loaded,
+is the hit distance (`inf` on a miss), then reductions over the chunk axis: least distance
+and the lowest triangle index reaching it; the barycentrics are recomputed for the winning
+triangle only. The any-hit test (`_all_occluded`) instead unrolls `ANY_GROUP` triangles
+into one kernel over the rays that keeps a running least distance (no `(chunk, rays)`
+array, no separate reduction; 1.8x faster on the Cornell box's shadow rays). Measured on this 2-core shared CPU (loaded,
 ±30 %), 32768 rays from random points inside the Cornell box of
 `../shared/data/usd/cornell-box.usda` in random directions, rays per second:
 
@@ -112,8 +114,10 @@ ALL_TRIANGLES_MAX = 512
 """Scenes of at most this many triangles are intersected by testing every triangle
 (`build(..., all_triangles=None)`); see the module docstring for the measurement."""
 CHUNK = 64
-"""Triangles tested at once per ray by the all-triangles intersector (bounds its temporary
-`(CHUNK, rays)` array)."""
+"""Triangles tested at once per ray by the all-triangles closest-hit intersector (bounds its
+temporary `(CHUNK, rays)` array)."""
+ANY_GROUP = 8
+"""Triangles tested per step of the all-triangles any-hit intersector (`_all_occluded`)."""
 
 
 class BVH(eqx.Module):
@@ -727,18 +731,29 @@ def _all_closest(tris, o, d, t_lo, t_hi) -> Hit:
 
 
 def _all_occluded(tris, o, d, t_lo, t_hi):
-    """Whether rays `(N,)` hit any triangle, by testing every triangle, `CHUNK` at a time."""
+    """Whether rays `(N,)` hit any triangle, by testing every triangle, `ANY_GROUP` at a
+    time: the group's tests are unrolled into one elementwise kernel over the rays that
+    keeps the least distance per ray (each test's one output feeding the next), so that no
+    `(triangles, rays)` array is written and reduced apart. Measured on 8192 random rays in
+    the Cornell box (32 triangles): 0.80 ms for the `(CHUNK, rays)` kernel and its
+    reduction, 0.44 ms for groups of 8 (0.56 ms for 16, 0.50 ms for all 32 unrolled)."""
     proj = _projections(o, d)
-    chunks = _chunks(tris)
+    n, t_count = o.shape[0], tris.shape[0]
+    steps = -(-t_count // ANY_GROUP)
+    pad = jnp.full((steps * ANY_GROUP - t_count, 3, 3), jnp.nan, tris.dtype)  # never hit
+    groups = jnp.concatenate([tris, pad]).reshape(steps, ANY_GROUP, 3, 3)
 
-    def body(i, found):
-        t = _chunk_distances(proj, chunks[i], t_lo, t_hi)
-        return found | (jnp.min(t, axis=0) < jnp.inf)
+    def body(i, nearest):
+        group = groups[i]
+        for j in range(ANY_GROUP):
+            tri = group[j]
+            nearest = jnp.minimum(nearest, _distances(proj, (tri[0], tri[1], tri[2]), t_lo,
+                                                      t_hi))
+        return nearest
 
-    init = jnp.zeros(o.shape[:1], bool)
-    if chunks.shape[0] == 1:
-        return body(0, init)
-    return jax.lax.fori_loop(0, chunks.shape[0], body, init)
+    init = jnp.full((n,), jnp.inf, o.dtype)
+    nearest = body(0, init) if steps == 1 else jax.lax.fori_loop(0, steps, body, init)
+    return nearest < jnp.inf
 
 
 def _broadcast_rays(origins, directions, *limits):
@@ -814,3 +829,4 @@ def occluded(bvh: BVH, origins, directions, tmax, tmin=0.0, *, lanes=None) -> Ar
         return _all_occluded(tree.triangles, o, d, lo, hi).reshape(shape)
     found = _pool(tree, _any_init, _any_step, _any_result, (o, d, lo, hi), lanes or default_lanes())
     return found.reshape(shape)
+
