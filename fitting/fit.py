@@ -260,7 +260,8 @@ def _map(f, xs, lanes: int):
 
 def _make_lsq(param: Parametrization, loss: str, solver_name: str, max_steps: int,
               chunks: int):
-    """The compiled batched solve `(y0s (B, S, P), FitData) -> outputs`, `S` starts."""
+    """The compiled solve of a group of `G` sets: `(y0s (G, S, P), FitData of G sets) ->`
+    per set `(y, objective, steps, code, losses, sigma, rank)`, from `S` starts each."""
     fn = _residual_fn(param, loss)
     solve = _local_solve(fn, solver_name, max_steps, coarse=chunks > 1)
 
@@ -269,8 +270,7 @@ def _make_lsq(param: Parametrization, loss: str, solver_name: str, max_steps: in
         finite = jnp.all(jnp.isfinite(y)) & jnp.isfinite(normal.cost)
         return y, jnp.where(finite, normal.cost, jnp.inf), steps, code, normal
 
-    def one_set(args):
-        y0s, data = args
+    def one_set(y0s, data):
         prepared = _loss_data(loss, data, chunks)
         size = data.weight.shape[0]
         ys, objs, steps, codes, normals = _map(
@@ -283,8 +283,8 @@ def _make_lsq(param: Parametrization, loss: str, solver_name: str, max_steps: in
     def group(y0s, data):
         if y0s.shape[0] == 1:
             first = jax.tree_util.tree_map(lambda a: a[0], data)
-            return jax.tree_util.tree_map(lambda a: a[None], one_set((y0s[0], first)))
-        return jax.vmap(lambda y, d: one_set((y, d)))(y0s, data)
+            return jax.tree_util.tree_map(lambda a: a[None], one_set(y0s[0], first))
+        return jax.vmap(one_set)(y0s, data)
 
     return jax.jit(group)
 

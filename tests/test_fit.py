@@ -171,6 +171,24 @@ def test_batch_matches_single_fits_and_compiles_once():
         np.testing.assert_allclose(m.params["albedo"], b.params["albedo"], rtol=1e-5)
 
 
+def test_small_sets_run_vectorised_in_padded_groups():
+    """20 sets of 256 samples: groups of 16 side by side (`lanes_for`), the last group
+    padded; every set gets the result its own fit gives."""
+    from fitting.fit import lanes_for
+
+    albedos = np.linspace(0.1, 0.9, 20)
+    sets = [own_samples("lambert", plans.uniform(256, seed=4), albedo=[a, 0.3, 0.6])
+            for a in albedos]
+    assert lanes_for(size_class(256) * 2, len(sets)) == 16
+    batch = fit_batch("lambert", sets, starts=2)
+    for i in (0, 15, 16, 19):
+        single = fit("lambert", sets[i], starts=2)
+        np.testing.assert_allclose(batch[i].params["albedo"], single.params["albedo"],
+                                   rtol=1e-5)
+        np.testing.assert_allclose(batch[i].params["albedo"], [albedos[i], 0.3, 0.6],
+                                   rtol=1e-3)
+
+
 def test_fit_result_json_round_trip(tmp_path):
     r = fit("lambert", own_samples("lambert", albedo=[0.3, 0.3, 0.3]), starts=2, size=SIZE)
     assert FitResult.from_json(r.to_json()) == r
