@@ -62,10 +62,11 @@ is shared, so rates of different runs differ by up to 2x):
 | any-hit test of 8 triangles per kernel with a running least distance (`renderer.bvh`) | 320 000 → 351 000 (256 × 256 × 1 spp, loaded machine) |
 | render kernel compiled with `xla_cpu_prefer_vector_width = 512` (`renderer.render`) | 612 000 → 657 000 (256 × 256 × 2 spp, medians of 3 runs) |
 
-`benchmarks/bench_path.py` after these steps: 0.65 M samples per second against Mitsuba's
-2.6 M (`llvm_ad_rgb`), at the same error per sample; equal-error time ratio 3.94 (67.6
-before). At 8192 lanes a bounce runs about 450 XLA kernels; `jax.profiler` shows the cores busy
-about half of the wall time, the rest being the dispatch of those kernels. Each stage of
+`benchmarks/bench_path.py` after these steps: 0.73 M samples per second against Mitsuba's
+2.6 M (`llvm_ad_rgb`), at the same error per sample; equal-error time ratio 3.54 (3.94 before
+the last two steps, 67.6 before the first). At 8192 lanes a bounce runs about 177 XLA
+kernels; `jax.profiler` shows the cores busy 58 % of the wall time, the rest being the
+dispatch of those kernels. Each stage of
 `_bounce` is a named scope, so that a profile attributes its kernels.
 
 **Conventions.** World frame and units of `renderer.scene`; `renderer.surface` gives the
