@@ -42,6 +42,7 @@ import optimistix as optx
 from jax.experimental.layout import Layout, with_layout_constraint
 
 from brdf import ModelSpec
+from brdf.compiler_options import compiler_options
 
 from .lm import Normal, levenberg_marquardt, normal_equations
 from .losses import LOSSES, all_losses, loss_weights, transform, weighted_residuals
@@ -308,7 +309,7 @@ def _compiled(key: tuple, make, *args):
     if key in _COMPILED:
         return _COMPILED[key], 0.0
     t0 = time.perf_counter()
-    compiled = make().lower(*args).compile()
+    compiled = make().lower(*args).compile(compiler_options())
     _COMPILED[key] = compiled
     return compiled, time.perf_counter() - t0
 

@@ -60,7 +60,7 @@ is shared, so rates of different runs differ by up to 2x):
 | 8192 lanes (after the two above; 4096: 518 000, 16384: 548 000) | 563 000 (256 × 256 × 2 spp) |
 | shading normal interpolated elementwise, not by an einsum (`renderer.surface`) | 585 000 → 642 000 |
 | any-hit test of 8 triangles per kernel with a running least distance (`renderer.bvh`) | 320 000 → 351 000 (256 × 256 × 1 spp, loaded machine) |
-| render kernel compiled with `xla_cpu_prefer_vector_width = 512` (`renderer.render`) | 612 000 → 657 000 (256 × 256 × 2 spp, medians of 3 runs) |
+| render kernel compiled with `xla_cpu_prefer_vector_width = 512` (`brdf.compiler_options`) | 612 000 → 657 000 (256 × 256 × 2 spp, medians of 3 runs) |
 
 `benchmarks/bench_path.py` after these steps: 0.73 M samples per second against Mitsuba's
 2.6 M (`llvm_ad_rgb`), at the same error per sample; equal-error time ratio 3.54 (3.94 before

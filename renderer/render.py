@@ -51,6 +51,8 @@ import jax.numpy as jnp
 import numpy as np
 from tqdm.auto import tqdm
 
+from brdf.compiler_options import compiler_options
+
 from . import bvh as bvh_mod
 from .camera import film_window, generate_rays
 from .direct import DirectIntegrator
@@ -239,19 +241,6 @@ def _kernel(static, dyn, camera, key, width, rows, spp):
 
 
 _COMPILED: dict = {}
-
-CPU_COMPILER_OPTIONS = {"xla_cpu_prefer_vector_width": 512}
-"""XLA options for the render kernel on a CPU backend. `xla_cpu_prefer_vector_width = 512`
-lets LLVM use 512-bit vectors where the CPU has them (XLA's default is 256): mode `path` on
-the Cornell box (256 × 256, 1 spp, 8192 lanes), interleaved runs on this AVX-512 2-core
-machine: 0.64 → 0.70 M samples/s, the same image. Where the CPU has no 512-bit vectors, LLVM
-splits them into the widths it has."""
-
-
-def compiler_options() -> dict | None:
-    """The XLA options `_compiled` passes for the default backend (`CPU_COMPILER_OPTIONS` on
-    a CPU, none elsewhere)."""
-    return dict(CPU_COMPILER_OPTIONS) if jax.default_backend() == "cpu" else None
 
 
 def _compiled(integrator, camera, key, width, rows, spp):

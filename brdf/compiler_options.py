@@ -1,0 +1,26 @@
+"""XLA compiler options for the project's ahead-of-time compiled kernels (the renderer's
+render kernel, the fitting solves).
+
+On a CPU backend, `xla_cpu_prefer_vector_width = 512` lets LLVM use 512-bit vectors where
+the CPU has them (XLA's default is 256); where it has none, LLVM splits them into the widths
+it has. Measured on the project's AVX-512 2-core machine, interleaved runs, same results:
+mode `path` on the Cornell box (256 × 256, 1 spp, 8192 lanes) 0.64 → 0.70 M samples/s;
+a 20,000-sample GGX fit (`benchmarks/bench_fit.py` (a)), three interleaved pairs of medians of
+7: 13.3, 8.4, 8.7 → 10.4, 7.6, 8.6 ms.
+
+```python
+compiled = jax.jit(f).lower(*args).compile(compiler_options())
+```
+"""
+
+from __future__ import annotations
+
+import jax
+
+CPU_COMPILER_OPTIONS = {"xla_cpu_prefer_vector_width": 512}
+
+
+def compiler_options() -> dict | None:
+    """The options for the default backend: `CPU_COMPILER_OPTIONS` on a CPU, none
+    elsewhere."""
+    return dict(CPU_COMPILER_OPTIONS) if jax.default_backend() == "cpu" else None
