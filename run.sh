@@ -1,7 +1,9 @@
 #!/usr/bin/env bash
 # One entry point for set-up, the demo and the tests.
 #   ./run.sh demo   set up (if needed) and run the main job
-#   ./run.sh test   set up (if needed) and run the whole test suite
+#   ./run.sh test   set up (if needed) and run the whole test suite, in up to 4 processes
+#                   (pytest-xdist, one test file per process at a time: compiles run in
+#                   parallel, a file's compiled functions stay shared; 13 -> 6.6 min on 2 cores)
 # Set-up: a local virtual environment in .venv (created and reused), the package installed
 # editable with its dev extra (reinstalled when pyproject.toml changes), and Debian's libllvm19
 # for Mitsuba's llvm variants when running as root with apt and no libLLVM >= 16 is present.
@@ -36,7 +38,7 @@ cmd=${1:-}
 shift || true
 case "$cmd" in
     demo) setup; exec .venv/bin/python -m renderer.demo "$@" ;;
-    test) setup; exec .venv/bin/python -m pytest -q "$@" ;;
+    test) setup; exec .venv/bin/python -m pytest -q -n auto --maxprocesses 4 --dist loadfile "$@" ;;
     setup) setup ;;
     *) echo "usage: ./run.sh demo|test|setup [args...]" >&2; exit 2 ;;
 esac
