@@ -293,8 +293,8 @@ def _make_lsq(param: Parametrization, loss: str, solver_name: str, max_steps: in
 def _make_objective(param: Parametrization, loss: str):
     every = _every_chunk(_residual_fn(param, loss))
 
-    def objective(y, data):
-        r = every(y, _loss_data(loss, data, 1))
+    def objective(y, prepared: LossData):
+        r = every(y, prepared)
         return jnp.sum(r * r)
 
     return jax.jit(jax.value_and_grad(objective))
@@ -467,14 +467,16 @@ def _rescue_saturated(param, loss, solver, max_steps, y0, data, out, coarse):
 def _run_nlopt(param, loss, info, max_steps, y0, data, seed):
     """nlopt stage per sample set (global: one run from the default start; local: every
     start), then an `lm` polish of global results, batched over the sets."""
-    one = jax.tree_util.tree_map(lambda a: a[0], data)
+    # each set's LossData is prepared once, not in every objective evaluation
+    prepare = jax.jit(lambda d: _loss_data(loss, d, 1))
+    one = prepare(jax.tree_util.tree_map(lambda a: a[0], data))
     vg, t_compile = _compiled(("vg", param.spec.name, loss, one.wi.shape),
                               lambda: _make_objective(param, loss), jnp.asarray(y0[0]), one)
     lo, hi = param.box()
     t0 = time.perf_counter()
     best_y, evals, statuses = [], [], []
     for b in range(data.wi.shape[0]):
-        data_b = jax.tree_util.tree_map(lambda a, b=b: a[b], data)
+        data_b = prepare(jax.tree_util.tree_map(lambda a, b=b: a[b], data))
         points = y0[:1] if info.is_global else y0
         runs = [_nlopt_run(vg, data_b, info, np.clip(p, lo, hi), lo, hi, seed) for p in points]
         y, value, n, status = min(runs, key=lambda r: r[1])

@@ -106,18 +106,24 @@ def levenberg_marquardt(fn, y0, chunks, *, coarse=False, max_steps=200, ftol=1e-
     )
     eye = jnp.eye(size, dtype=y0.dtype)
 
+    def step(normal: Normal, mu):
+        """The damped step `h` from `normal` and its predicted decrease `2 (L(0) - L(h))`
+        (the MNT gain ratio's denominator)."""
+        d = jnp.maximum(jnp.diag(normal.jtj), 1e-12 * jnp.max(jnp.diag(normal.jtj)) + 1e-30)
+        h = jnp.linalg.solve(normal.jtj + mu * d * eye, -normal.g)
+        return h, jnp.dot(h, mu * d * h - normal.g)
+
     def cond(s):
         return ((~s.done) & (s.step < max_steps)) | s.refresh
 
     def body(s):
         old = s.normal
-        d = jnp.maximum(jnp.diag(old.jtj), 1e-12 * jnp.max(jnp.diag(old.jtj)) + 1e-30)
-        h = jnp.linalg.solve(old.jtj + s.mu * d * eye, -old.g)
+        h, predicted = step(old, s.mu)
         h = jnp.where(s.refresh, 0.0, h)
+        predicted = jnp.where(s.refresh, 0.0, predicted)
         small_step = jnp.linalg.norm(h) <= xtol * (jnp.linalg.norm(s.y) + xtol)
         y_new = s.y + h
         new = normal_equations(fn, y_new, chunks, jnp.where(s.fine, num_chunks, 1))
-        predicted = jnp.dot(h, s.mu * d * h - old.g)  # 2 (L(0) - L(h)) of the MNT gain ratio
         rho = (old.cost - new.cost) / jnp.where(predicted > 0, predicted, 1e-30)
         downhill = jnp.isfinite(new.cost) & (new.cost < old.cost) & jnp.all(jnp.isfinite(h))
         accept = s.refresh | downhill
@@ -132,9 +138,7 @@ def levenberg_marquardt(fn, y0, chunks, *, coarse=False, max_steps=200, ftol=1e-
         # Look ahead: when the model predicted this step well and the next step's predicted
         # decrease (from the new Jacobian, the Newton decrement) is below `tol`, the next
         # evaluation would only confirm convergence; skip it.
-        d_new = jnp.maximum(jnp.diag(new.jtj), 1e-12 * jnp.max(jnp.diag(new.jtj)) + 1e-30)
-        h_next = jnp.linalg.solve(new.jtj + mu_acc * d_new * eye, -new.g)
-        next_predicted = jnp.dot(h_next, mu_acc * d_new * h_next - new.g)
+        _, next_predicted = step(new, mu_acc)
         settled = downhill & (rho > 0.75) & (next_predicted < tol * new.cost)
         converged = (~s.refresh) & (small_step | flat | gradient_small | settled
                                     | (old.cost == 0))

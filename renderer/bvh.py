@@ -675,13 +675,18 @@ def _pool(bvh: BVH, init, step, result, rays, lanes: int):
 # ---------------------------------------------------------------------------------------
 
 
-def _chunks(tris):
-    """`tris (T, 3, 3)` split into `C = ceil(T / CHUNK)` chunks of `ceil(T / C)` triangles,
-    `(C, size, 3, 3)`, the last padded with NaN triangles (never hit)."""
-    count = -(-tris.shape[0] // CHUNK)
-    size = -(-tris.shape[0] // count)
+def _groups(tris, size: int):
+    """`tris (T, 3, 3)` as `(ceil(T / size), size, 3, 3)`, the last group padded with NaN
+    triangles (never hit)."""
+    count = -(-tris.shape[0] // size)
     pad = jnp.full((count * size - tris.shape[0], 3, 3), jnp.nan, tris.dtype)
     return jnp.concatenate([tris, pad]).reshape(count, size, 3, 3)
+
+
+def _chunks(tris):
+    """`tris` split into `C = ceil(T / CHUNK)` chunks of `ceil(T / C)` triangles (so that the
+    padding stays below `C` triangles), `(C, size, 3, 3)`."""
+    return _groups(tris, -(-tris.shape[0] // -(-tris.shape[0] // CHUNK)))
 
 
 def _projections(o, d):
@@ -738,10 +743,9 @@ def _all_occluded(tris, o, d, t_lo, t_hi):
     the Cornell box (32 triangles): 0.80 ms for the `(CHUNK, rays)` kernel and its
     reduction, 0.44 ms for groups of 8 (0.56 ms for 16, 0.50 ms for all 32 unrolled)."""
     proj = _projections(o, d)
-    n, t_count = o.shape[0], tris.shape[0]
-    steps = -(-t_count // ANY_GROUP)
-    pad = jnp.full((steps * ANY_GROUP - t_count, 3, 3), jnp.nan, tris.dtype)  # never hit
-    groups = jnp.concatenate([tris, pad]).reshape(steps, ANY_GROUP, 3, 3)
+    n = o.shape[0]
+    groups = _groups(tris, ANY_GROUP)
+    steps = groups.shape[0]
 
     def body(i, nearest):
         group = groups[i]
