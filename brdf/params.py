@@ -41,8 +41,9 @@ def is_concrete(x) -> bool:
 class Constraint:
     """Base class of parameter constraints: a closed interval `[lo, hi]` of natural values.
 
-    `from_unconstrained` maps all of `R` into the domain, or (for `Positive`) into `(0, inf)`;
-    `clip` brings a value into the domain.
+    `from_unconstrained` maps all of `R` into the domain, or (for `Positive`) into `(0, inf)`
+    (traceable); `to_unconstrained` is its inverse on the host (NumPy, float64: starting
+    points and reports need no compile); `clip` brings a value into the domain.
     """
 
     lo: float
@@ -72,7 +73,7 @@ class Constraint:
     def describe(self) -> str:
         return f"[{self.lo:g}, {self.hi:g}]"
 
-    def to_unconstrained(self, x):
+    def to_unconstrained(self, x) -> np.ndarray:
         raise NotImplementedError
 
     def from_unconstrained(self, y):
@@ -86,8 +87,8 @@ class Positive(Constraint):
     lo: float = 1e-6
     hi: float = math.inf
 
-    def to_unconstrained(self, x):
-        return jnp.log(jnp.clip(x, self.lo, self.hi))
+    def to_unconstrained(self, x) -> np.ndarray:
+        return np.log(np.clip(np.asarray(x, np.float64), self.lo, self.hi))
 
     def from_unconstrained(self, y):
         # Not clipped: a clip would zero the gradient and trap a solver on the bound. Fits
@@ -99,9 +100,10 @@ class Positive(Constraint):
 class Interval(Constraint):
     """A quantity in `[lo, hi]`: scaled logistic coordinates."""
 
-    def to_unconstrained(self, x):
-        t = jnp.clip((x - self.lo) / (self.hi - self.lo), 1e-6, 1.0 - 1e-6)
-        return jnp.log(t) - jnp.log1p(-t)
+    def to_unconstrained(self, x) -> np.ndarray:
+        t = np.clip((np.asarray(x, np.float64) - self.lo) / (self.hi - self.lo), 1e-6,
+                    1.0 - 1e-6)
+        return np.log(t) - np.log1p(-t)
 
     def from_unconstrained(self, y):
         return self.lo + (self.hi - self.lo) * jax.nn.sigmoid(y)

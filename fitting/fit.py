@@ -63,7 +63,8 @@ VECTOR_SAMPLES = 8192  # solves are vectorised side by side until they hold this
 
 class FitData(NamedTuple):
     """Padded sample arrays with a leading batch axis: `wi, wo, value (B, N, 3)`,
-    `weight (B, N)`; padding samples have weight 0 and directions `+z`."""
+    `weight (B, N)`; padding samples have weight 0 and directions `+z`. Host (NumPy) arrays,
+    sliced into groups on the host; the compiled solves take them (or one set of them)."""
 
     wi: jax.Array
     wo: jax.Array
@@ -97,7 +98,7 @@ def _pad(samples: Samples, size: int):
 def stack_samples(sets: Sequence[Samples], size: int) -> FitData:
     """Pad every sample set to `size` and stack them into a `FitData` batch."""
     cols = list(zip(*[_pad(s, size) for s in sets], strict=True))
-    return FitData(*[jnp.asarray(np.stack(c)) for c in cols])
+    return FitData(*[np.stack(c) for c in cols])
 
 
 def check_fittable(samples: Samples, name: str) -> None:
@@ -114,7 +115,7 @@ def initial_points(param: Parametrization, starts: int, seed: int, init: dict | 
     """`(starts, P)` unconstrained starting points: the first is `init` (or the model's
     defaults); the others are drawn uniformly from the search box, logistic coordinates from
     `[-3, 3]`, log coordinates over the whole range (log-uniform roughness and exponents)."""
-    first = np.asarray(param.pack({**param.spec.defaults(), **(init or {})}), dtype=np.float32)
+    first = param.pack({**param.spec.defaults(), **(init or {})}).astype(np.float32)
     lo, hi = param.box()
     logistic = (lo == -hi)
     lo = np.where(logistic, -START_LOGIT_SPAN, lo)
@@ -184,8 +185,9 @@ def _every_chunk(fn):
 
 
 def _diagnostics(param: Parametrization, y, normal: Normal, data: FitData):
-    """All losses, and the Jacobian-based uncertainty and rank, at the optimum `y` whose
-    normal equations (on every sample) are `normal`."""
+    """The natural parameters (clipped into their domains), all losses, and the
+    Jacobian-based uncertainty and rank, at the optimum `y` whose normal equations (on every
+    sample) are `normal`."""
     wi, wo, value, weight = data
     evals, evecs = jnp.linalg.eigh(normal.jtj)
     null = evals <= 1e-7 * jnp.maximum(jnp.max(evals), 1e-30)
@@ -195,15 +197,13 @@ def _diagnostics(param: Parametrization, y, normal: Normal, data: FitData):
     n_eff = 3.0 * jnp.sum(weight > 0)
     s2 = normal.cost / jnp.maximum(n_eff - y.shape[0], 1.0)
 
-    def flat_natural(z):
-        return jnp.concatenate([jnp.ravel(v) for v in param.unpack(z).values()])
-
-    dx_dy = jnp.diag(jax.jacfwd(flat_natural)(y))
+    natural, dx_dy = jax.jvp(param.natural, (y,), (jnp.ones_like(y),))  # diagonal map
     sigma = jnp.abs(dx_dy) * jnp.sqrt(s2 * var_y)
     sigma = jnp.where(undetermined, jnp.inf, sigma)
     model_value = _model_values(param, y, wi, wo)
     losses = all_losses(model_value, value, wi[:, 2], weight)
-    return losses, sigma, jnp.sum(~null)
+    lo, hi = param.natural_bounds()
+    return jnp.clip(natural, lo, hi), losses, sigma, jnp.sum(~null)
 
 
 def _local_solve(fn, solver_name: str, max_steps: int, coarse: bool):
@@ -259,10 +259,27 @@ def _map(f, xs, lanes: int):
     return jax.lax.map(f, xs, batch_size=lanes if lanes > 1 else None)
 
 
+class SolveOutput(NamedTuple):
+    """The best start's result of each set (leading axis: the set): unconstrained `y (P,)`,
+    natural values `natural (P,)` (clipped into their domains), the optimised loss
+    `objective` (inf when every start failed), the `steps`, the solver's result `code`, every
+    loss (`losses`, a dict), the uncertainty `sigma (P,)` of the natural values and the
+    Jacobian's numerical `rank`."""
+
+    y: np.ndarray
+    natural: np.ndarray
+    objective: np.ndarray
+    steps: np.ndarray
+    code: np.ndarray
+    losses: dict
+    sigma: np.ndarray
+    rank: np.ndarray
+
+
 def _make_lsq(param: Parametrization, loss: str, solver_name: str, max_steps: int,
               chunks: int):
     """The compiled solve of a group of `G` sets: `(y0s (G, S, P), FitData of G sets) ->`
-    per set `(y, objective, steps, code, losses, sigma, rank)`, from `S` starts each."""
+    `SolveOutput` of the `G` sets, from `S` starts each."""
     fn = _residual_fn(param, loss)
     solve = _local_solve(fn, solver_name, max_steps, coarse=chunks > 1)
 
@@ -278,8 +295,9 @@ def _make_lsq(param: Parametrization, loss: str, solver_name: str, max_steps: in
             lambda y0: one_start(y0, prepared), y0s, lanes_for(size, y0s.shape[0]))
         best = jnp.argmin(objs)
         normal = jax.tree_util.tree_map(lambda a: a[best], normals)
-        losses, sigma, rank = _diagnostics(param, ys[best], normal, data)
-        return ys[best], objs[best], steps[best], codes[best], losses, sigma, rank
+        natural, losses, sigma, rank = _diagnostics(param, ys[best], normal, data)
+        return SolveOutput(ys[best], natural, objs[best], steps[best], codes[best], losses,
+                           sigma, rank)
 
     def group(y0s, data):
         if y0s.shape[0] == 1:
@@ -309,7 +327,7 @@ def _compiled(key: tuple, make, *args):
     if key in _COMPILED:
         return _COMPILED[key], 0.0
     t0 = time.perf_counter()
-    compiled = make().lower(*args).compile(compiler_options())
+    compiled = make().lower(*args).compile(compiler_options(loop_emitters=True))
     _COMPILED[key] = compiled
     return compiled, time.perf_counter() - t0
 
@@ -375,7 +393,7 @@ def fit_batch(
     y0 = initial_points(param, starts, seed, init)
 
     if info.library in ("jax", "optimistix"):
-        y0s = jnp.broadcast_to(jnp.asarray(y0), (batch,) + y0.shape)
+        y0s = np.broadcast_to(y0, (batch,) + y0.shape)
         coarse = coarse_stride(size) if coarse is None else coarse
         if coarse < 1 or size % coarse:
             raise ValueError(f"coarse = {coarse} must be a positive divisor of the padded "
@@ -386,41 +404,38 @@ def fit_batch(
                                               coarse)
             t_run += t_rescue
         evals = np.zeros(batch, dtype=int)
-        statuses = [result_name(int(c)) for c in out[3]]
+        statuses = [result_name(int(c)) for c in out.code]
     else:
         out, t_compile, t_run, evals, statuses = _run_nlopt(
             param, loss, info, max_steps, y0, data, seed)
 
-    y, obj, steps, _, losses, sigma, rank = out
-    y, obj, steps, sigma, rank = map(np.asarray, (y, obj, steps, sigma, rank))
-    losses = {k: np.asarray(v) for k, v in losses.items()}
     results = []
     for b, samples in enumerate(sample_sets):
-        results.append(_result(param, loss, solver, samples, names[b], y0, y[b], obj[b],
-                               int(steps[b]) + int(evals[b]), statuses[b],
-                               {k: float(v[b]) for k, v in losses.items()}, sigma[b],
-                               int(rank[b]), t_compile, t_run / batch, starts, batch))
+        one = jax.tree_util.tree_map(lambda a, b=b: a[b], out)
+        results.append(_result(param, loss, solver, samples, names[b], y0, one,
+                               int(evals[b]), statuses[b], t_compile, t_run / batch, starts,
+                               batch))
     return results
 
 
-def _run_lsq(param, loss, solver, max_steps, y0s, data, coarse=1):
+def _run_lsq(param, loss, solver, max_steps, y0s, data, coarse=1) -> tuple:
     """Solve every set of the batch with the compiled solve of a group of `lanes_for` sets
     side by side (one set for large problems): the compile depends on the model, loss,
     solver, size class and starts, and on the number of sets only while it is below the
     group size. The batch is padded to whole groups by repeating its last set; groups are
-    dispatched without waiting."""
+    dispatched without waiting. Host arrays in and out (no small compiles around the solve).
+
+    **Returns:** `(SolveOutput of NumPy arrays, compile seconds, run seconds)`."""
     batch = y0s.shape[0]
     lanes = lanes_for(data.weight.shape[1] * y0s.shape[1], batch)
     groups = -(-batch // lanes)
     pad = groups * lanes - batch
 
-    def padded(a):
-        return jnp.concatenate([a, jnp.repeat(a[-1:], pad, axis=0)]) if pad else a
-
-    y0s, data = padded(y0s), jax.tree_util.tree_map(padded, data)
-
     def part(a, g):
-        return a[g * lanes : (g + 1) * lanes]
+        a = np.asarray(a, np.float32)
+        rows = a[g * lanes : (g + 1) * lanes]
+        return np.concatenate([rows, np.repeat(a[-1:], pad, axis=0)]) if len(rows) < lanes \
+            else rows
 
     first = (part(y0s, 0), jax.tree_util.tree_map(lambda a: part(a, 0), data))
     key = ("lsq", param.spec.name, loss, solver, max_steps, coarse, first[0].shape,
@@ -430,8 +445,8 @@ def _run_lsq(param, loss, solver, max_steps, y0s, data, coarse=1):
     t0 = time.perf_counter()
     outs = [compiled(part(y0s, g), jax.tree_util.tree_map(lambda a, g=g: part(a, g), data))
             for g in range(groups)]
-    out = jax.tree_util.tree_map(lambda *parts: jnp.concatenate(parts)[:batch], *outs)
-    out = jax.block_until_ready(out)
+    out = jax.tree_util.tree_map(
+        lambda *parts: np.concatenate([np.asarray(p) for p in parts])[:batch], *outs)
     return out, t_compile, time.perf_counter() - t0
 
 
@@ -446,20 +461,19 @@ def _rescue_saturated(param, loss, solver, max_steps, y0, data, out, coarse):
     """
     lo, hi = param.box()
     tol = 0.01 * (hi - lo)
-    y_best = np.asarray(out[0])
+    y_best = out.y
     saturated = (y_best <= lo + tol) | (y_best >= hi - tol)  # (B, P)
     rng = np.random.default_rng(int(saturated.sum()))
     if not saturated.any():
         return out, 0.0
     y0 = y0[rng.permutation(len(y0))]
     y_new = np.where(saturated[:, None, :], y0[None, :, :], y_best[:, None, :])
-    second, _, t_run = _run_lsq(param, loss, solver, max_steps, jnp.asarray(y_new), data,
-                                coarse)
-    better = np.asarray(second[1]) < np.asarray(out[1])
+    second, _, t_run = _run_lsq(param, loss, solver, max_steps, y_new, data, coarse)
+    better = second.objective < out.objective
 
     def merge(a, b):
         mask = better.reshape(better.shape + (1,) * (np.ndim(a) - 1))
-        return jnp.where(mask, b, a)
+        return np.where(mask, b, a)
 
     return jax.tree_util.tree_map(merge, out, second), t_run
 
@@ -485,7 +499,7 @@ def _run_nlopt(param, loss, info, max_steps, y0, data, seed):
         statuses.append(status)
     t_stage = time.perf_counter() - t0
     polish_steps = max_steps if info.is_global else 1
-    y_start = jnp.asarray(np.stack(best_y)[:, None, :], dtype=jnp.float32)
+    y_start = np.stack(best_y)[:, None, :].astype(np.float32)
     out, t_compile_lm, t_lm = _run_lsq(param, loss, "lm", polish_steps, y_start, data)
     return out, t_compile + t_compile_lm, t_stage + t_lm, np.array(evals), statuses
 
@@ -527,35 +541,34 @@ def _nlopt_run(vg, data, info, y0, lo, hi, seed):
     return best["y"], best["value"], best["evals"], status
 
 
-def _result(param, loss, solver, samples, source, y0, y, obj, iterations, status, losses,
-            sigma, rank, t_compile, t_run, starts, batch) -> FitResult:
+def _result(param, loss, solver, samples, source, y0, out: SolveOutput, evals, status,
+            t_compile, t_run, starts, batch) -> FitResult:
+    """The `FitResult` of one set from its `SolveOutput` row (and `evals` objective
+    evaluations of an nlopt stage, counted into the iterations)."""
     flags = []
-    if not np.isfinite(obj):
+    y, natural = out.y, param.split(out.natural)
+    rank = int(out.rank)
+    if not np.isfinite(out.objective):
         flags.append("nonfinite: every start failed; parameters are the first start's")
         y = y0[0]
+        lo, hi = param.natural_bounds()
+        natural = param.split(np.clip(np.asarray(param.natural(jnp.asarray(y))), lo, hi))
         status = "failed"
     if rank < param.size or np.count_nonzero(samples.weight > 0) * 3 < param.size:
         flags.append(f"underdetermined: Jacobian rank {rank} < {param.size} parameters")
-    natural = {p.name: np.asarray(p.constraint.clip(v))
-               for p, v in zip(param.spec.params, param.unpack(jnp.asarray(y)).values(),
-                               strict=True)}
-    sig, i = {}, 0
-    for p in param.spec.params:
-        sig[p.name] = sigma[i : i + p.size].reshape(p.shape)
-        i += p.size
     return FitResult(
         model=param.spec.name,
         params={k: v.tolist() for k, v in natural.items()},
-        losses=losses,
+        losses={k: float(v) for k, v in out.losses.items()},
         loss=loss,
         solver=solver,
-        iterations=iterations,
+        iterations=int(out.steps) + evals,
         status=status,
         converged=status in ("successful", "ftol_reached", "xtol_reached", "stopval_reached"),
         time_compile=t_compile,
         time_run=t_run,
-        on_bound=param.on_bound(natural),
-        uncertainty={k: v.tolist() for k, v in sig.items()},
+        on_bound=param.on_bound(y),
+        uncertainty={k: v.tolist() for k, v in param.split(out.sigma).items()},
         flags=flags,
         num_samples=len(samples),
         starts=starts,

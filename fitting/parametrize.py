@@ -54,14 +54,33 @@ class Parametrization:
             i += p.size
         return out
 
-    def pack(self, params: dict):
-        """Unconstrained vector `(P,)` from a natural parameter dict."""
-        parts = [
-            jnp.ravel(p.constraint.to_unconstrained(jnp.broadcast_to(
-                jnp.asarray(params[p.name], dtype=jnp.result_type(float)), p.shape)))
+    def pack(self, params: dict) -> np.ndarray:
+        """Unconstrained vector `(P,)` from a natural parameter dict (NumPy, float64)."""
+        return np.concatenate([
+            np.ravel(p.constraint.to_unconstrained(np.broadcast_to(params[p.name], p.shape)))
             for p in self.spec.params
-        ]
-        return jnp.concatenate(parts)
+        ])
+
+    def natural(self, y):
+        """The flat natural values `(P,)` of an unconstrained vector (traceable; not clipped,
+        so that derivatives stay nonzero)."""
+        return jnp.concatenate([jnp.ravel(v) for v in self.unpack(y).values()])
+
+    def split(self, flat) -> dict:
+        """Natural parameter dict of NumPy arrays from a flat vector `(P,)` of per-scalar
+        values (parameters, their uncertainties)."""
+        flat = np.asarray(flat)
+        out, i = {}, 0
+        for p in self.spec.params:
+            out[p.name] = flat[i : i + p.size].reshape(p.shape)
+            i += p.size
+        return out
+
+    def natural_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """Bounds `(lower, upper)` of the natural values, one per scalar."""
+        lo = [p.constraint.lo for p in self.spec.params for _ in range(p.size)]
+        hi = [p.constraint.hi for p in self.spec.params for _ in range(p.size)]
+        return np.array(lo), np.array(hi)
 
     def build(self, y):
         """The `brdf` model for an unconstrained vector (traceable)."""
@@ -82,12 +101,12 @@ class Parametrization:
             hi += [b] * p.size
         return np.array(lo), np.array(hi)
 
-    def on_bound(self, params: dict, fraction: float = 0.01) -> list[str]:
+    def on_bound(self, y, fraction: float = 0.01) -> list[str]:
         """Names of the scalar parameters that ended on a bound: their unconstrained
-        coordinate lies within `fraction` of the box width of the box's edge (for a [0, 1]
-        quantity that is within ~5e-5 of 0 or 1; for a roughness, within ~10 % of its
-        lower limit)."""
-        y = np.asarray(self.pack(params))
+        coordinate in `y (P,)` lies within `fraction` of the box width of the box's edge, or
+        beyond it (for a [0, 1] quantity that is within ~5e-5 of 0 or 1; for a roughness,
+        within ~10 % of its lower limit)."""
+        y = np.asarray(y)
         lo, hi = self.box()
         tol = fraction * (hi - lo)
         hit = (y <= lo + tol) | (y >= hi - tol)
