@@ -15,7 +15,9 @@ runs until its slowest member converges.
 **Speed** (`benchmarks/bench_fit.py`): the model is evaluated in component-major memory
 order (`_model_values`); the `lm` solver accumulates its normal equations over chunks of
 the samples and takes its first steps on one chunk, a strided subsample (`coarse_stride`,
-`fitting.lm`).
+`fitting.lm`); the solves are compiled with XLA:CPU's loop emitters
+(`brdf.compiler_options`), which halve their compile; everything around the compiled solve
+is NumPy, so a cold batch compiles nothing else.
 
 The nlopt solvers call a compiled objective (and gradient) per sample set, and are polished
 by the compiled `lm` solve (global methods: to the last digits; local ones: one step, which
