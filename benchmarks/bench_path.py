@@ -38,6 +38,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from brdf.compilation_cache import enable as enable_compilation_cache
+from brdf.compiler_options import compiler_options
 from renderer import bvh
 from renderer.camera import generate_rays
 from renderer.integrator import Rays
@@ -145,7 +146,7 @@ def profile_stages(scene, tree, size: int) -> dict:
     rays = Rays(o.reshape(-1, 3), d.reshape(-1, 3), tmin.reshape(-1), tmax.reshape(-1))
     dyn, static = eqx.partition(integrator, eqx.is_array)
     fn = jax.jit(lambda dy, r, k: eqx.combine(dy, static).li(r, k))
-    compiled = fn.lower(dyn, rays, jax.random.key(1)).compile()
+    compiled = fn.lower(dyn, rays, jax.random.key(1)).compile(compiler_options("render"))
     scope_of = {}
     for line in compiled.as_text().split("\n"):
         m = re.match(r"\s*(?:ROOT )?%(\S+) = .*op_name=\"([^\"]+)\"", line)

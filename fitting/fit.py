@@ -329,7 +329,7 @@ def _compiled(key: tuple, make, *args):
     if key in _COMPILED:
         return _COMPILED[key], 0.0
     t0 = time.perf_counter()
-    compiled = make().lower(*args).compile(compiler_options(loop_emitters=True))
+    compiled = make().lower(*args).compile(compiler_options("fit"))
     _COMPILED[key] = compiled
     return compiled, time.perf_counter() - t0
 

@@ -254,7 +254,7 @@ def _compiled(integrator, camera, key, width, rows, spp):
         return _COMPILED[signature], 0.0
     start = time.perf_counter()
     fn = jax.jit(lambda dy, cam, k: _kernel(static, dy, cam, k, width, rows, spp))
-    compiled = fn.lower(dyn, camera, key).compile(compiler_options())
+    compiled = fn.lower(dyn, camera, key).compile(compiler_options("render"))
     _COMPILED[signature] = compiled
     return compiled, time.perf_counter() - start
 
