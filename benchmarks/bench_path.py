@@ -105,7 +105,7 @@ def profile_bounce(scene, tree, size: int) -> dict:
                 tmax.reshape(-1)[:lanes])
     state = integrator._fresh(rays, jnp.arange(rays.origins.shape[0]))
     bounce = eqx.filter_jit(lambda it, s, k: it._bounce(s, k))
-    state = bounce(integrator, state, jax.random.key(1))  # the paths after their first bounce
+    state = bounce(integrator, state, jax.random.key(1))[0]  # the paths after their first bounce
     hit = bvh.intersect(tree, state.origin, state.direction)
     surf = surface_at(scene.geometry, hit, state.origin, state.direction)
     shadow = jax.random.normal(jax.random.key(2), surf.p.shape)

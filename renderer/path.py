@@ -118,15 +118,22 @@ class _State(NamedTuple):
     tmin: jax.Array
     tmax: jax.Array
     throughput: jax.Array
-    radiance: jax.Array
     active: jax.Array
     prev_p: jax.Array  # the vertex the ray left (for the light pdf of what it hits)
     prev_pdf: jax.Array  # the BRDF density of the ray's direction there
     prev_ns: jax.Array  # its shading normal (the dome's light sampling is cosine-weighted)
-    distance: jax.Array  # AOVs of the first hit
+    depth: jax.Array  # per path: the iteration it is at
+
+
+class _Found(NamedTuple):
+    """What one iteration of the bounce loop adds to each lane's camera ray `(L,)`: the
+    radiance it found, and (meaningful where `first`) the AOVs of the first hit."""
+
+    radiance: jax.Array
+    first: jax.Array
+    distance: jax.Array
     normal: jax.Array
     albedo: jax.Array
-    depth: jax.Array  # per path: the iteration it is at
 
 
 def _select(mask, a, b):
@@ -186,7 +193,7 @@ class PathIntegrator(AbstractIntegrator):
         """Radiance found by this iteration's rays, weighted, and where a shape light ends
         the path: `(radiance (N, 3), shape_hit (N,))`."""
         lights, d = self.lights, s.direction
-        found = jnp.zeros_like(s.radiance)
+        found = jnp.zeros_like(s.throughput)
         t_surface = jnp.where(surf.hit, surf.t, jnp.inf)
         shape_hit = jnp.zeros(s.active.shape, bool)
         if "mesh" in lights.kinds:
@@ -210,8 +217,9 @@ class PathIntegrator(AbstractIntegrator):
         return jnp.where(s.active[:, None], found * s.throughput, 0.0), shape_hit
 
     # -- one bounce -----------------------------------------------------------------------------
-    def _bounce(self, s: _State, key) -> _State:
-        """One iteration of the bounce loop for every lane. Its stages are named scopes
+    def _bounce(self, s: _State, key) -> tuple[_State, _Found]:
+        """One iteration of the bounce loop for every lane: the next state and what the
+        iteration found. Its stages are named scopes
         (`intersect`, `surface`, `emission`, `nee`, `bsdf`, `roulette`), so that a profile of
         the compiled loop (`jax.profiler`) attributes each kernel to its stage."""
         key_light, key_bsdf = jax.random.split(key)
@@ -223,8 +231,7 @@ class PathIntegrator(AbstractIntegrator):
         with jax.named_scope("surface"):
             surf = surface_at(self.geometry, hit, s.origin, s.direction)
         with jax.named_scope("emission"):
-            found, shape_hit = self._found_emission(s, surf)
-            radiance = s.radiance + found
+            radiance, shape_hit = self._found_emission(s, surf)
         at_surface = s.active & surf.hit & ~shape_hit
         more = s.depth + 1 < self.max_depth if self.max_depth > 0 else True
         go_on = at_surface & more
@@ -248,37 +255,32 @@ class PathIntegrator(AbstractIntegrator):
             active = active & (~roulette | survive)
             scale = jnp.where(roulette & (q > 0), 1.0 / jnp.where(q > 0, q, 1.0), 1.0)
             throughput = throughput * scale[:, None]
-        first = s.depth == 0
-        first3 = first[:, None]
-        return _State(
+        state = _State(
             origin=surf.spawn(wi),
             direction=wi,
             tmin=jnp.zeros_like(s.tmin),
             tmax=jnp.full_like(s.tmax, jnp.inf),
             throughput=throughput,
-            radiance=radiance,
             active=active,
             prev_p=surf.p,
             prev_pdf=pdf,
             prev_ns=surf.ns,
-            distance=jnp.where(first, jnp.where(at_surface, surf.t, 0.0), s.distance),
-            normal=jnp.where(first3, jnp.where(at_surface[:, None], surf.ns, 0.0), s.normal),
-            albedo=jnp.where(first3, jnp.where(at_surface[:, None], weight, 0.0), s.albedo),
             depth=s.depth + 1,
         )
+        hit3 = at_surface[:, None]
+        return state, _Found(radiance, s.depth == 0, jnp.where(at_surface, surf.t, 0.0),
+                             jnp.where(hit3, surf.ns, 0.0), jnp.where(hit3, weight, 0.0))
 
     def _fresh(self, rays: Rays, index) -> _State:
         """New paths for the camera rays `index (L,)`."""
         o = rays.origins[index]
         lanes = index.shape[0]
-        zeros3 = jnp.zeros_like(o)
         tmin, tmax = rays.tmin[index], rays.tmax[index]
         return _State(
             origin=o, direction=rays.directions[index], tmin=tmin, tmax=tmax,
-            throughput=jnp.ones_like(o), radiance=zeros3, active=tmax > tmin, prev_p=o,
-            prev_pdf=jnp.zeros(lanes, o.dtype), prev_ns=zeros3,
-            distance=jnp.zeros(lanes, o.dtype),
-            normal=zeros3, albedo=zeros3, depth=jnp.zeros(lanes, jnp.int32),
+            throughput=jnp.ones_like(o), active=tmax > tmin, prev_p=o,
+            prev_pdf=jnp.zeros(lanes, o.dtype), prev_ns=jnp.zeros_like(o),
+            depth=jnp.zeros(lanes, jnp.int32),
         )
 
     def li(self, rays: Rays, key) -> PixelSamples:
@@ -291,21 +293,29 @@ class PathIntegrator(AbstractIntegrator):
 
         def body(carry):
             s, ids, nxt, out, k = carry
-            s = self._bounce(s, jax.random.fold_in(key, k))
+            s, found = self._bounce(s, jax.random.fold_in(key, k))
             with jax.named_scope("regenerate"):
-                s, ids, nxt, out = regenerate(s, ids, nxt, out)
+                out = record(out, ids, found)
+                s, ids, nxt = regenerate(s, ids, nxt)
             return s, ids, nxt, out, k + 1
 
-        def regenerate(s, ids, nxt, out):
+        def record(out, ids, found: _Found):
+            """Adds the radiance found to each lane's camera ray, and sets the AOVs of first
+            hits (a lane without a ray, `ids < 0`, writes out of range: dropped)."""
+            target = jnp.where(ids >= 0, ids, n)
+            first = jnp.where(found.first, target, n)
+            return PixelSamples(
+                out.radiance.at[target].add(found.radiance, mode="drop"),
+                *(o.at[first].set(v, mode="drop") for o, v in
+                  zip(out[1:], (found.distance, found.normal, found.albedo), strict=True)))
+
+        def regenerate(s, ids, nxt):
             done = ~s.active & (ids >= 0)
-            target = jnp.where(done, ids, n)  # out of range: dropped
-            out = PixelSamples(*(o.at[target].set(v, mode="drop") for o, v in
-                                 zip(out, (s.radiance, s.distance, s.normal, s.albedo), strict=True)))
             new = nxt + jnp.cumsum(done, dtype=jnp.int32) - 1
             refill = done & (new < n)
             s = _select(refill, self._fresh(rays, jnp.minimum(new, n - 1)), s)
             ids = jnp.where(refill, new, jnp.where(done, -1, ids))
-            return s, ids, nxt + jnp.sum(done, dtype=jnp.int32), out
+            return s, ids, nxt + jnp.sum(done, dtype=jnp.int32)
 
         carry = (self._fresh(rays, ids), ids, jnp.array(lanes, jnp.int32), out,
                  jnp.array(0, jnp.int32))
