@@ -135,9 +135,10 @@ def cosine_hemisphere(u):
     safe_b = jnp.where(b == 0, 1.0, b)
     r = jnp.where(first, a, b)
     phi = jnp.where(first, (jnp.pi / 4) * (b / safe_a), (jnp.pi / 2) - (jnp.pi / 4) * (a / safe_b))
-    x, y = r * jnp.cos(phi), r * jnp.sin(phi)
-    z = safe_sqrt(1.0 - x * x - y * y)
-    return jnp.stack([x, y, z], axis=-1)
+    # `z` from `r²`, not from `x² + y²`: in the fused kernel that writes the stacked
+    # result, each component is computed apart, and `z` would recompute the cos and sin.
+    z = safe_sqrt(1.0 - r * r)
+    return jnp.stack([r * jnp.cos(phi), r * jnp.sin(phi), z], axis=-1)
 
 
 def stratified_grid(n, dtype=jnp.float32):

@@ -61,6 +61,9 @@ is shared, so rates of different runs differ by up to 2x):
 | shading normal interpolated elementwise, not by an einsum (`renderer.surface`) | 585 000 → 642 000 |
 | any-hit test of 8 triangles per kernel with a running least distance (`renderer.bvh`) | 320 000 → 351 000 (256 × 256 × 1 spp, loaded machine) |
 | render kernel compiled with `xla_cpu_prefer_vector_width = 512` (`brdf.compiler_options`) | 612 000 → 657 000 (256 × 256 × 2 spp, medians of 3 runs) |
+| render kernel compiled without YNNPACK reduction fusions (`brdf.compiler_options`) | 630 000-690 000 → 770 000-940 000 (256 × 256 × 16 spp, two interleaved pairs) |
+| radiance scatter-added into the output by each bounce, AOVs set at first hits; shadow rays for samples above the horizon; light table by `compare_all` | 171 → 160 kernels per bounce, kernel time of a 256 × 256 × 1 spp frame 0.104 → 0.085 s |
+| 12288 lanes instead of 8192 (after the steps above; 16384: 1 120 000-1 150 000, 24576: 1 090 000-1 110 000) | 1 105 000-1 112 000 → 1 185 000-1 187 000 (256 × 256 × 16 spp, three interleaved runs) |
 
 `benchmarks/bench_path.py` after these steps: 0.73 M samples per second against Mitsuba's
 2.6 M (`llvm_ad_rgb`), at the same error per sample; equal-error time ratio 3.54 (3.94 before
@@ -105,9 +108,9 @@ RR_MAX = 0.95
 
 
 def default_lanes() -> int:
-    """Paths in flight: 8192 on a CPU (the per-lane arrays of each stage then stay in the
+    """Paths in flight: 12288 on a CPU (the per-lane arrays of each stage then stay in the
     cores' caches; see the module docstring), 65536 on an accelerator."""
-    return 8192 if jax.default_backend() == "cpu" else 1 << 16
+    return 12288 if jax.default_backend() == "cpu" else 1 << 16
 
 
 class _State(NamedTuple):

@@ -223,3 +223,26 @@ def test_usd_material_layer(tmp_path):
     assert param_to_input("ggx.alpha") == "ggx:alpha"
     material = UsdShade.Material(stage.GetPrimAtPath("/Materials/red_plastic"))
     assert material.GetSurfaceOutput().HasConnectedSource()
+
+
+def test_parametrization_maps_on_the_host_and_in_the_solve():
+    """`pack` (NumPy, float64) and the traceable `natural` are inverse maps; `split` rebuilds
+    the parameter dict; `on_bound` reads the unconstrained vector."""
+    import jax.numpy as jnp
+
+    from fitting.parametrize import Parametrization
+
+    param = Parametrization.of("ggx+lambert")
+    natural = {"ggx.alpha": 0.3, "ggx.f0": [0.9, 0.5, 0.2], "lambert.albedo": [0.1, 0.2, 0.7]}
+    y = param.pack(natural)
+    assert isinstance(y, np.ndarray) and y.dtype == np.float64 and y.shape == (7,)
+    back = param.split(np.asarray(param.natural(jnp.asarray(y, jnp.float32))))
+    for name, value in natural.items():
+        np.testing.assert_allclose(back[name], value, rtol=1e-5, err_msg=name)
+    assert back["ggx.f0"].shape == (3,) and back["ggx.alpha"].shape == ()
+    lo, hi = param.natural_bounds()
+    np.testing.assert_array_equal(lo, [1e-4, 0, 0, 0, 0, 0, 0])
+    np.testing.assert_array_equal(hi, [4, 1, 1, 1, 1, 1, 1])
+    assert param.on_bound(y) == []
+    stuck = param.pack({**natural, "ggx.alpha": 1e-4, "lambert.albedo": [0.1, 1.0, 0.7]})
+    assert param.on_bound(stuck) == ["ggx.alpha", "lambert.albedo[1]"]

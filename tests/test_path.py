@@ -18,7 +18,7 @@ from renderer.cli import app
 from renderer.image import read_exr
 from renderer.metrics import rel_mse
 from renderer.mitsuba_scene import render_reference
-from renderer.path import PathIntegrator
+from renderer.path import PathIntegrator, default_lanes
 from renderer.radiosity import diffuse_scene
 from renderer.render import RenderOptions, render
 from renderer.usd import load_stage
@@ -163,6 +163,21 @@ def test_furnace_diffuse_sphere_in_a_dome(scenes, albedo):
     assert [m.model.__class__.__name__ for m in scene.materials] == ["Lambertian"]
     image = render_path(scene, 4, 16384, max_depth=-1)
     np.testing.assert_allclose(image, albedo, rtol=0.01)
+
+
+def test_path_aovs_are_those_of_the_first_hit(scenes):
+    """Depth, normal and albedo AOVs of `path` equal those of `direct`: both come from the
+    first hits of the same camera rays (a Lambertian's sampled albedo is exact), also when
+    lanes are refilled (16384 camera rays, more than the lanes in flight)."""
+    scene = scenes["dome-0.5"]
+    common = {"width": 8, "height": 8, "spp": 256, "seed": 3}
+    path = render(scene, RenderOptions(mode="path", max_depth=-1, **common))
+    direct = render(scene, RenderOptions(mode="direct", **common))
+    assert 8 * 8 * 256 > default_lanes()
+    for name in ("depth", "normal", "albedo"):
+        np.testing.assert_allclose(path.aovs[name], direct.aovs[name], atol=1e-5, err_msg=name)
+    np.testing.assert_allclose(path.aovs["albedo"], 0.5, rtol=1e-5)
+    assert np.all(path.aovs["depth"] > 2.0)
 
 
 def test_command_renders_mode_path(scenes, tmp_path):
