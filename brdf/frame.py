@@ -123,10 +123,23 @@ def safe_pow(c, exponent):
     return jnp.where(ok, jnp.exp(exponent * log_c), 0.0)
 
 
+def _sincos_octant(x):
+    """`(sin x, cos x)` for `|x| <= π/4` by the minimax polynomials of Cephes' `sinf` and
+    `cosf` (within 1-2 float32 ulps there): no range reduction is needed on that interval,
+    and both come from one `x²`."""
+    x2 = x * x
+    sin = x + x * x2 * (-1.6666654611e-1 + x2 * (8.3321608736e-3 + x2 * -1.9515295891e-4))
+    cos = 1.0 - 0.5 * x2 + x2 * x2 * (4.166664568298827e-2 + x2 * (
+        -1.388731625493765e-3 + x2 * 2.443315711809948e-5))
+    return sin, cos
+
+
 def cosine_hemisphere(u):
     """Cosine-weighted hemisphere sample about `+z` (concentric disk map, Shirley-Chiu).
 
-    Returns unit vectors with density `cos(theta) / pi`.
+    Returns unit vectors with density `cos(theta) / pi`. The disk point's angle is
+    `φ = θ` or `π/2 - θ` with `|θ| <= π/4`, so its cosine and sine are those of `θ`
+    (`_sincos_octant`), swapped in the second case.
     """
     a = 2.0 * u[..., 0] - 1.0
     b = 2.0 * u[..., 1] - 1.0
@@ -134,11 +147,13 @@ def cosine_hemisphere(u):
     safe_a = jnp.where(a == 0, 1.0, a)
     safe_b = jnp.where(b == 0, 1.0, b)
     r = jnp.where(first, a, b)
-    phi = jnp.where(first, (jnp.pi / 4) * (b / safe_a), (jnp.pi / 2) - (jnp.pi / 4) * (a / safe_b))
+    sin, cos = _sincos_octant(jnp.where(first, (jnp.pi / 4) * (b / safe_a),
+                                        (jnp.pi / 4) * (a / safe_b)))
     # `z` from `r²`, not from `x² + y²`: in the fused kernel that writes the stacked
-    # result, each component is computed apart, and `z` would recompute the cos and sin.
+    # result, each component is computed apart, and `z` would recompute the others.
     z = safe_sqrt(1.0 - r * r)
-    return jnp.stack([r * jnp.cos(phi), r * jnp.sin(phi), z], axis=-1)
+    return jnp.stack([r * jnp.where(first, cos, sin), r * jnp.where(first, sin, cos), z],
+                     axis=-1)
 
 
 def stratified_grid(n, dtype=jnp.float32):
