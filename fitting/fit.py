@@ -68,10 +68,10 @@ class FitData(NamedTuple):
     `weight (B, N)`; padding samples have weight 0 and directions `+z`. Host (NumPy) arrays,
     sliced into groups on the host; the compiled solves take them (or one set of them)."""
 
-    wi: jax.Array
-    wo: jax.Array
-    value: jax.Array
-    weight: jax.Array
+    wi: np.ndarray
+    wo: np.ndarray
+    value: np.ndarray
+    weight: np.ndarray
 
 
 def size_class(n: int, minimum: int = 64) -> int:

@@ -64,13 +64,14 @@ is shared, so rates of different runs differ by up to 2x):
 | render kernel compiled without YNNPACK reduction fusions (`brdf.compiler_options`) | 630 000-690 000 → 770 000-940 000 (256 × 256 × 16 spp, two interleaved pairs) |
 | radiance scatter-added into the output by each bounce, AOVs set at first hits; shadow rays for samples above the horizon; light table by `compare_all` | 171 → 160 kernels per bounce, kernel time of a 256 × 256 × 1 spp frame 0.104 → 0.085 s |
 | 12288 lanes instead of 8192 (after the steps above; 16384: 1 120 000-1 150 000, 24576: 1 090 000-1 110 000) | 1 105 000-1 112 000 → 1 185 000-1 187 000 (256 × 256 × 16 spp, three interleaved runs) |
+| cosine-hemisphere sample's sine and cosine by octant polynomials (`brdf.frame.cosine_hemisphere`) | wall time of a 256 × 256 × 1 spp frame 0.074-0.078 → 0.070-0.072 s (three interleaved pairs) |
 
-`benchmarks/bench_path.py` after these steps: 0.73 M samples per second against Mitsuba's
-2.6 M (`llvm_ad_rgb`), at the same error per sample; equal-error time ratio 3.54 (3.94 before
-the last two steps, 67.6 before the first). At 8192 lanes a bounce runs about 177 XLA
-kernels; `jax.profiler` shows the cores busy 58 % of the wall time, the rest being the
-dispatch of those kernels. Each stage of
-`_bounce` is a named scope, so that a profile attributes its kernels.
+`benchmarks/bench_path.py` after these steps: 1.24 M samples per second against Mitsuba's
+2.5 M (`llvm_ad_rgb`), at the same error per sample; equal-error time ratio 2.01 (3.54 before
+the YNNPACK step, 67.6 before the first). A bounce runs about 160 XLA kernels;
+`jax.profiler` shows the cores busy 58 % of the wall time, the rest being the dispatch of
+those kernels. Each stage of `_bounce` is a named scope, so that a profile attributes its
+kernels.
 
 **Conventions.** World frame and units of `renderer.scene`; `renderer.surface` gives the
 local shading frame (normal `+z`, `wi` towards the light, `wo` towards the viewer) and
