@@ -131,7 +131,8 @@ class _State(NamedTuple):
 
 class _Found(NamedTuple):
     """What one iteration of the bounce loop adds to each lane's camera ray `(L,)`: the
-    radiance it found, and (meaningful where `first`) the AOVs of the first hit."""
+    radiance it found, and the AOVs of the first surface hit, meaningful where `first` (the
+    ray's first segment ends on a triangle); camera rays that miss keep AOVs of 0."""
 
     radiance: jax.Array
     first: jax.Array
@@ -271,9 +272,7 @@ class PathIntegrator(AbstractIntegrator):
             prev_ns=surf.ns,
             depth=s.depth + 1,
         )
-        hit3 = at_surface[:, None]
-        return state, _Found(radiance, s.depth == 0, jnp.where(at_surface, surf.t, 0.0),
-                             jnp.where(hit3, surf.ns, 0.0), jnp.where(hit3, weight, 0.0))
+        return state, _Found(radiance, (s.depth == 0) & at_surface, surf.t, surf.ns, weight)
 
     def _fresh(self, rays: Rays, index) -> _State:
         """New paths for the camera rays `index (L,)`."""
