@@ -65,6 +65,8 @@ is shared, so rates of different runs differ by up to 2x):
 | radiance scatter-added into the output by each bounce, AOVs set at first hits; shadow rays for samples above the horizon; light table by `compare_all` | 171 → 160 kernels per bounce, kernel time of a 256 × 256 × 1 spp frame 0.104 → 0.085 s |
 | 12288 lanes instead of 8192 (after the steps above; 16384: 1 120 000-1 150 000, 24576: 1 090 000-1 110 000) | 1 105 000-1 112 000 → 1 185 000-1 187 000 (256 × 256 × 16 spp, three interleaved runs) |
 | cosine-hemisphere sample's sine and cosine by octant polynomials (`brdf.frame.cosine_hemisphere`) | wall time of a 256 × 256 × 1 spp frame 0.074-0.078 → 0.070-0.072 s (three interleaved pairs) |
+| first-hit AOVs scattered only where the camera ray hit a surface, without selects against 0 | 1 246 000-1 282 000 → 1 275 000-1 297 000 (256 × 256 × 16 spp, three interleaved pairs) |
+| geometric normal precomputed per triangle (`renderer.scene.Geometry.face_normal`) and gathered at a hit, instead of the corners and a cross product | 1 247 000-1 270 000 → 1 339 000-1 348 000 (same) |
 
 `benchmarks/bench_path.py` after these steps: 1.24 M samples per second against Mitsuba's
 2.5 M (`llvm_ad_rgb`), at the same error per sample; equal-error time ratio 2.01 (3.54 before

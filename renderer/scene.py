@@ -17,6 +17,7 @@ names for reporting and where the stage came from.
 | --- | --- | --- |
 | `vertices` | `(T, 3, 3)` | triangle corners (triangle, corner, xyz); the geometric normal `normalize(cross(v1 - v0, v2 - v0))` is the front side (winding already corrected for `leftHanded` orientation and mirroring transforms) |
 | `normals` | `(T, 3, 3)` | unit shading normal at each corner |
+| `face_normal` | `(T, 3)` | the unit geometric normal, computed from `vertices` in float64 at construction (`+z` for a degenerate triangle), so that a hit gathers it instead of the corners |
 | `material` | `(T,)` int32 | row of the material table |
 | `double_sided` | `(T,)` bool | the prim's `doubleSided` |
 | `prim` | `(T,)` int32 | index into `Scene.prim_names` |
@@ -74,6 +75,15 @@ def _bool(x):
     return jnp.asarray(np.asarray(x, dtype=bool))
 
 
+def face_normals(vertices) -> np.ndarray:
+    """Unit geometric normals `(T, 3)`, `normalize(cross(v1 - v0, v2 - v0))` of triangles
+    `(T, 3, 3)`, in float64; `+z` for a triangle of zero area."""
+    v = np.asarray(vertices, dtype=np.float64).reshape(-1, 3, 3)
+    n = np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0])
+    length = np.linalg.norm(n, axis=1, keepdims=True)
+    return np.where(length > 0, n / np.where(length > 0, length, 1.0), [0.0, 0.0, 1.0])
+
+
 class Geometry(eqx.Module):
     """All triangles of the scene; see the module docstring."""
 
@@ -82,6 +92,15 @@ class Geometry(eqx.Module):
     material: Int[Array, " T"] = eqx.field(converter=_i32)
     double_sided: Bool[Array, " T"] = eqx.field(converter=_bool)
     prim: Int[Array, " T"] = eqx.field(converter=_i32)
+    face_normal: Float[Array, "T 3"] = eqx.field(converter=_f32)
+
+    def __init__(self, vertices, normals, material, double_sided, prim):
+        self.vertices = _f32(vertices)
+        self.normals = _f32(normals)
+        self.material = _i32(material)
+        self.double_sided = _bool(double_sided)
+        self.prim = _i32(prim)
+        self.face_normal = _f32(face_normals(vertices))
 
     @property
     def num_triangles(self) -> int:

@@ -80,11 +80,10 @@ def surface_at(geometry: Geometry, hit: Hit, origins, directions) -> Surface:
     """The `Surface` of closest hits `hit` of rays `origins + t directions` (unit directions)."""
     ok = hit.triangle >= 0
     tri = jnp.maximum(hit.triangle, 0)
-    v = geometry.vertices[tri]
     bary = jnp.stack([1.0 - hit.u - hit.v, hit.u, hit.v], axis=-1)
     t = jnp.where(ok, hit.t, 0.0)
     p = origins + t[..., None] * directions
-    ng = frame.normalize(jnp.cross(v[..., 1, :] - v[..., 0, :], v[..., 2, :] - v[..., 0, :]))
+    ng = geometry.face_normal[tri]
     n = geometry.normals[tri]
     w0 = (1.0 - hit.u - hit.v)[..., None]
     # Written out rather than an einsum: XLA:CPU lowers that to a batched dot fed by a stack

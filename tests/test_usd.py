@@ -495,6 +495,15 @@ def test_winding_follows_orientation_and_mirroring(tmp_path, orientation, mirror
     np.testing.assert_allclose(
         np.asarray(scene.geometry.normals).reshape(-1, 3), [[0, up, 0]] * 6, atol=1e-6
     )
+    # the precomputed geometric normal that hits gather (renderer.surface)
+    np.testing.assert_allclose(np.asarray(scene.geometry.face_normal), normals, atol=1e-6)
+
+
+def test_face_normal_of_a_degenerate_triangle_is_up():
+    from renderer.scene import face_normals
+
+    tris = np.array([[[0, 0, 0], [2, 0, 0], [0, 0, 3]], [[0, 0, 0], [1, 1, 1], [2, 2, 2]]])
+    np.testing.assert_array_equal(face_normals(tris), [[0, -1, 0], [0, 0, 1]])
 
 
 NORMALS = """\
