@@ -68,9 +68,9 @@ is shared, so rates of different runs differ by up to 2x):
 | first-hit AOVs scattered only where the camera ray hit a surface, without selects against 0 | 1 246 000-1 282 000 → 1 275 000-1 297 000 (256 × 256 × 16 spp, three interleaved pairs) |
 | geometric normal precomputed per triangle (`renderer.scene.Geometry.face_normal`) and gathered at a hit, instead of the corners and a cross product | 1 247 000-1 270 000 → 1 339 000-1 348 000 (same) |
 
-`benchmarks/bench_path.py` after these steps: 1.24 M samples per second against Mitsuba's
-2.5 M (`llvm_ad_rgb`), at the same error per sample; equal-error time ratio 2.01 (3.54 before
-the YNNPACK step, 67.6 before the first). A bounce runs about 160 XLA kernels;
+`benchmarks/bench_path.py` after these steps: 1.31-1.36 M samples per second against
+Mitsuba's 2.5-2.7 M (`llvm_ad_rgb`), at the same error per sample; equal-error time ratio
+1.93, and 1.91 in a second run (3.54 before the YNNPACK step, 67.6 before the first). A bounce runs about 160 XLA kernels;
 `jax.profiler` shows the cores busy 58 % of the wall time, the rest being the dispatch of
 those kernels. Each stage of `_bounce` is a named scope, so that a profile attributes its
 kernels.
