@@ -29,10 +29,11 @@ The estimator is Mitsuba 3's `path` integrator, on our scene arrays, BRDFs and l
 **Wavefront with path regeneration, measured.** Each iteration of the bounce loop runs one
 stage at a time over `lanes` paths in flight: one closest-hit BVH traversal for all their
 rays, shading and light sampling, one any-hit traversal for all their shadow rays, BRDF
-sampling. A lane whose path ends writes its result and takes the next camera ray of the
-batch (the same lane pool as `renderer.bvh`'s traversal, one level up), so that iterations
-are not spent on finished paths while the longest path of the batch (Russian roulette
-makes that dozens of bounces) is still going. Measured on the (diffuse) Cornell box,
+sampling. Each iteration adds the radiance it found to the lanes' camera rays in the
+output (a scatter-add; first hits also set the AOVs), and a lane whose path ends takes the
+next camera ray of the batch (the same lane pool as `renderer.bvh`'s traversal, one level
+up), so that iterations are not spent on finished paths while the longest path of the
+batch (Russian roulette makes that dozens of bounces) is still going. Measured on the (diffuse) Cornell box,
 32 × 32 at 256 spp (one chunk of 2^18 camera rays), on this shared 2-core CPU, in samples per
 second after compilation:
 

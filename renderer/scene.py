@@ -87,14 +87,15 @@ def face_normals(vertices) -> np.ndarray:
 class Geometry(eqx.Module):
     """All triangles of the scene; see the module docstring."""
 
-    vertices: Float[Array, "T 3 3"] = eqx.field(converter=_f32)
-    normals: Float[Array, "T 3 3"] = eqx.field(converter=_f32)
-    material: Int[Array, " T"] = eqx.field(converter=_i32)
-    double_sided: Bool[Array, " T"] = eqx.field(converter=_bool)
-    prim: Int[Array, " T"] = eqx.field(converter=_i32)
-    face_normal: Float[Array, "T 3"] = eqx.field(converter=_f32)
+    vertices: Float[Array, "T 3 3"]
+    normals: Float[Array, "T 3 3"]
+    material: Int[Array, " T"]
+    double_sided: Bool[Array, " T"]
+    prim: Int[Array, " T"]
+    face_normal: Float[Array, "T 3"]
 
     def __init__(self, vertices, normals, material, double_sided, prim):
+        """Converts each field to its dtype and derives `face_normal` from `vertices`."""
         self.vertices = _f32(vertices)
         self.normals = _f32(normals)
         self.material = _i32(material)
