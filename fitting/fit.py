@@ -199,13 +199,12 @@ def _diagnostics(param: Parametrization, y, normal: Normal, data: FitData):
     n_eff = 3.0 * jnp.sum(weight > 0)
     s2 = normal.cost / jnp.maximum(n_eff - y.shape[0], 1.0)
 
-    natural, dx_dy = jax.jvp(param.natural, (y,), (jnp.ones_like(y),))  # diagonal map
+    _, dx_dy = jax.jvp(param.natural, (y,), (jnp.ones_like(y),))  # a diagonal map
     sigma = jnp.abs(dx_dy) * jnp.sqrt(s2 * var_y)
     sigma = jnp.where(undetermined, jnp.inf, sigma)
     model_value = _model_values(param, y, wi, wo)
     losses = all_losses(model_value, value, wi[:, 2], weight)
-    lo, hi = param.natural_bounds()
-    return jnp.clip(natural, lo, hi), losses, sigma, jnp.sum(~null)
+    return param.clipped_natural(y), losses, sigma, jnp.sum(~null)
 
 
 def _local_solve(fn, solver_name: str, max_steps: int, coarse: bool):
@@ -553,8 +552,7 @@ def _result(param, loss, solver, samples, source, y0, out: SolveOutput, evals, s
     if not np.isfinite(out.objective):
         flags.append("nonfinite: every start failed; parameters are the first start's")
         y = y0[0]
-        lo, hi = param.natural_bounds()
-        natural = param.split(np.clip(np.asarray(param.natural(jnp.asarray(y))), lo, hi))
+        natural = param.split(param.clipped_natural(jnp.asarray(y)))
         status = "failed"
     if rank < param.size or np.count_nonzero(samples.weight > 0) * 3 < param.size:
         flags.append(f"underdetermined: Jacobian rank {rank} < {param.size} parameters")

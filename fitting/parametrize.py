@@ -45,14 +45,19 @@ class Parametrization:
             out += [p.name] if p.shape == () else [f"{p.name}[{i}]" for i in range(p.size)]
         return out
 
-    def unpack(self, y) -> dict:
-        """Natural parameter dict from an unconstrained vector `(P,)` (traceable)."""
+    def _entries(self, flat) -> dict:
+        """Each parameter's entries of a flat per-scalar vector `(P,)`, in its shape (the
+        vector's array type: traceable, or NumPy)."""
         out, i = {}, 0
         for p in self.spec.params:
-            chunk = y[i : i + p.size]
-            out[p.name] = p.constraint.from_unconstrained(chunk.reshape(p.shape))
+            out[p.name] = flat[i : i + p.size].reshape(p.shape)
             i += p.size
         return out
+
+    def unpack(self, y) -> dict:
+        """Natural parameter dict from an unconstrained vector `(P,)` (traceable)."""
+        return {p.name: p.constraint.from_unconstrained(v)
+                for p, v in zip(self.spec.params, self._entries(y).values(), strict=True)}
 
     def pack(self, params: dict) -> np.ndarray:
         """Unconstrained vector `(P,)` from a natural parameter dict (NumPy, float64)."""
@@ -66,15 +71,16 @@ class Parametrization:
         so that derivatives stay nonzero)."""
         return jnp.concatenate([jnp.ravel(v) for v in self.unpack(y).values()])
 
+    def clipped_natural(self, y):
+        """`natural(y)` clipped into each parameter's domain, as a fit reports it
+        (traceable)."""
+        lo, hi = self.natural_bounds()
+        return jnp.clip(self.natural(y), lo, hi)
+
     def split(self, flat) -> dict:
         """Natural parameter dict of NumPy arrays from a flat vector `(P,)` of per-scalar
         values (parameters, their uncertainties)."""
-        flat = np.asarray(flat)
-        out, i = {}, 0
-        for p in self.spec.params:
-            out[p.name] = flat[i : i + p.size].reshape(p.shape)
-            i += p.size
-        return out
+        return self._entries(np.asarray(flat))
 
     def natural_bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """Bounds `(lower, upper)` of the natural values, one per scalar."""

@@ -59,8 +59,8 @@ is the hit distance (`inf` on a miss), then reductions over the chunk axis: leas
 and the lowest triangle index reaching it; the barycentrics are recomputed for the winning
 triangle only. The any-hit test (`_all_occluded`) instead unrolls `ANY_GROUP` triangles
 into one kernel over the rays that keeps a running least distance (no `(chunk, rays)`
-array, no separate reduction; 1.8x faster on the Cornell box's shadow rays). Measured on this 2-core shared CPU (loaded,
-±30 %), 32768 rays from random points inside the Cornell box of
+array, no separate reduction; 1.8x faster on the Cornell box's shadow rays). Measured on
+this 2-core shared CPU (loaded, ±30 %), 32768 rays from random points inside the Cornell box of
 `../shared/data/usd/cornell-box.usda` in random directions, rays per second:
 
 | triangles | tree, closest | all, closest | tree, any hit | all, any hit |
@@ -458,10 +458,10 @@ def _edges(proj: _Projection, corners):
     return ok, t, e1, e2, det
 
 
-def _triangles(ray: _Ray, tris, t_lo, t_hi):
-    """Watertight test of triangles `(S, 3, 3)` against one ray: `(hit, t, u, v)`, each
-    `(S,)`; `hit` where `t` lies in the open interval `(t_lo, t_hi)`."""
-    ok, t, e1, e2, det = _edges(ray.proj, (tris[:, 0], tris[:, 1], tris[:, 2]))
+def _triangles(proj: _Projection, tris, t_lo, t_hi):
+    """Watertight test of triangles `(S, 3, 3)` against one ray (its `_Projection`):
+    `(hit, t, u, v)`, each `(S,)`; `hit` where `t` lies in the open interval `(t_lo, t_hi)`."""
+    ok, t, e1, e2, det = _edges(proj, (tris[:, 0], tris[:, 1], tris[:, 2]))
     safe_det = jnp.where(ok, det, 1.0)
     ok = ok & (t > t_lo) & (t < t_hi)
     return ok, t, e1 / safe_det, e2 / safe_det
@@ -520,7 +520,7 @@ def _closest_step(bvh: BVH, s: _Closest) -> _Closest:
     ref = bvh.child[jnp.maximum(s.node, 0)]
     is_leaf = ref < 0
     leaf = jnp.maximum(-1 - ref, 0)
-    hit, t, u, v = _triangles(s.ray, bvh.leaf_triangles[leaf], s.t_lo, s.t)
+    hit, t, u, v = _triangles(s.ray.proj, bvh.leaf_triangles[leaf], s.t_lo, s.t)
     k = jnp.argmin(jnp.where(hit, t, jnp.inf))
     better = live & is_leaf & hit[k]
     best_t = jnp.where(better, t[k], s.t)
@@ -591,7 +591,7 @@ def _any_step(bvh: BVH, s: _Any) -> _Any:
     ref = bvh.child[jnp.maximum(s.node, 0)]
     is_leaf = live & (ref < 0)
     tris = bvh.leaf_triangles[jnp.maximum(-1 - ref, 0)]
-    found = s.found | (is_leaf & jnp.any(_triangles(s.ray, tris, s.t_lo, s.t_hi)[0]))
+    found = s.found | (is_leaf & jnp.any(_triangles(s.ray.proj, tris, s.t_lo, s.t_hi)[0]))
     box = bvh.boxes[jnp.maximum(s.node, 0)]
     hits, _ = _boxes(s.ray, box[:, 0], box[:, 1], s.t_lo, s.t_hi)
     h0, h1 = hits[0], hits[1]
@@ -728,8 +728,7 @@ def _all_closest(tris, o, d, t_lo, t_hi) -> Hit:
         best_t, best = jax.lax.fori_loop(0, chunks.shape[0], body, init)
     found = best >= 0
     winner = tris[jnp.maximum(best, 0)][:, None]  # (N, 1, 3, 3)
-    ray = _Ray(o, jnp.zeros_like(o), proj)  # _triangles reads only the projection
-    _, _, u, v = jax.vmap(_triangles)(ray, winner, t_lo, t_hi)
+    _, _, u, v = jax.vmap(_triangles)(proj, winner, t_lo, t_hi)
     zero = jnp.zeros((), u.dtype)
     return Hit(jnp.where(found, best_t, jnp.inf), best, jnp.where(found, u[:, 0], zero),
                jnp.where(found, v[:, 0], zero))
@@ -833,4 +832,3 @@ def occluded(bvh: BVH, origins, directions, tmax, tmin=0.0, *, lanes=None) -> Ar
         return _all_occluded(tree.triangles, o, d, lo, hi).reshape(shape)
     found = _pool(tree, _any_init, _any_step, _any_result, (o, d, lo, hi), lanes or default_lanes())
     return found.reshape(shape)
-
