@@ -53,6 +53,8 @@ class LMState(NamedTuple):
     y: jax.Array
     normal: Normal
     mu: jax.Array
+    h: jax.Array  # the damped step from `normal` and `mu`
+    predicted: jax.Array  # its predicted decrease
     nu: jax.Array
     step: jax.Array
     done: jax.Array
@@ -100,7 +102,8 @@ def levenberg_marquardt(fn, y0, chunks, *, coarse=False, max_steps=200, ftol=1e-
     unset = Normal(jnp.asarray(jnp.inf, y0.dtype), jnp.eye(size, dtype=y0.dtype),
                    jnp.zeros(size, y0.dtype))
     state = LMState(
-        y=y0, normal=unset, mu=jnp.asarray(0.0, y0.dtype), nu=jnp.asarray(2.0, y0.dtype),
+        y=y0, normal=unset, mu=jnp.asarray(0.0, y0.dtype), h=jnp.zeros_like(y0),
+        predicted=jnp.asarray(0.0, y0.dtype), nu=jnp.asarray(2.0, y0.dtype),
         step=jnp.asarray(0), done=jnp.asarray(False), fine=jnp.asarray(not coarse),
         refresh=jnp.asarray(True),
     )
@@ -118,9 +121,8 @@ def levenberg_marquardt(fn, y0, chunks, *, coarse=False, max_steps=200, ftol=1e-
 
     def body(s):
         old = s.normal
-        h, predicted = step(old, s.mu)
-        h = jnp.where(s.refresh, 0.0, h)
-        predicted = jnp.where(s.refresh, 0.0, predicted)
+        h = jnp.where(s.refresh, 0.0, s.h)
+        predicted = jnp.where(s.refresh, 0.0, s.predicted)
         small_step = jnp.linalg.norm(h) <= xtol * (jnp.linalg.norm(s.y) + xtol)
         y_new = s.y + h
         new = normal_equations(fn, y_new, chunks, jnp.where(s.fine, num_chunks, 1))
@@ -135,21 +137,24 @@ def levenberg_marquardt(fn, y0, chunks, *, coarse=False, max_steps=200, ftol=1e-
         flat = (jnp.abs(rel_drop) < tol) & (rel_predicted < tol) & jnp.isfinite(new.cost)
         gradient_small = accept & (jnp.max(jnp.abs(new.g)) < gtol)
         mu_acc = s.mu * jnp.maximum(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
-        # Look ahead: when the model predicted this step well and the next step's predicted
-        # decrease (from the new Jacobian, the Newton decrement) is below `tol`, the next
-        # evaluation would only confirm convergence; skip it.
-        _, next_predicted = step(new, mu_acc)
+        mu = jnp.where(s.refresh, s.mu, jnp.where(accept, mu_acc, s.mu * s.nu))
+        first = s.refresh & ~jnp.isfinite(old.cost)  # the evaluation at `y0`
+        mu = jnp.where(first, tau * jnp.max(jnp.diag(new.jtj)), mu)
+        pick = lambda a, b: jnp.where(accept, a, b)  # noqa: E731
+        normal = jax.tree_util.tree_map(pick, new, old)
+        # The next step, solved once per iteration. After an accepted downhill step it is
+        # that from the new Jacobian at `mu_acc`, whose predicted decrease (the Newton
+        # decrement) is the look-ahead: when the model predicted this step well and the next
+        # one's decrease is below `tol`, the next evaluation would only confirm convergence,
+        # so the solve ends here.
+        h_next, next_predicted = step(normal, mu)
         settled = downhill & (rho > 0.75) & (next_predicted < tol * new.cost)
         converged = (~s.refresh) & (small_step | flat | gradient_small | settled
                                     | (old.cost == 0))
         # the coarse phase ends on convergence or at half the step budget
         switch = (~s.fine) & (converged | (s.step + 1 >= max_steps // 2))
-        mu = jnp.where(s.refresh, s.mu, jnp.where(accept, mu_acc, s.mu * s.nu))
-        first = s.refresh & ~jnp.isfinite(old.cost)  # the evaluation at `y0`
-        mu = jnp.where(first, tau * jnp.max(jnp.diag(new.jtj)), mu)
-        pick = lambda a, b: jnp.where(accept, a, b)  # noqa: E731
         return LMState(
-            y=pick(y_new, s.y), normal=jax.tree_util.tree_map(pick, new, old), mu=mu,
+            y=pick(y_new, s.y), normal=normal, mu=mu, h=h_next, predicted=next_predicted,
             nu=pick(jnp.asarray(2.0, s.nu.dtype), 2.0 * s.nu),
             step=s.step + (~s.refresh), done=converged & s.fine, fine=s.fine | switch,
             refresh=switch,
