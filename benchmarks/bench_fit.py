@@ -15,6 +15,12 @@ unconstrained coordinates (log alpha, logit f0) and the same starting point, in 
 
 Our times are the median of 5 runs (a), SciPy's the median of 3.
 
+(b) also reports a floor: a lower bound on any batched fit that takes the model's Jacobian
+from JAX and compiles it with XLA on this machine. It is the trace, lowering and compile of
+the bare kernel that evaluates one sample set's residuals and Jacobian and returns the normal
+equations (no solver loop, no diagnostics), plus one evaluation of it per material (a solve
+needs at least two). `max_speedup` is SciPy's time over that floor.
+
 Prints one JSON object. Targets: (a) >= 5x faster at equal or lower loss; (b) >= 20x.
 """
 
@@ -26,12 +32,25 @@ import platform
 import tempfile
 import time
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 from scipy.optimize import least_squares
 
 from brdf.compilation_cache import enable as enable_compilation_cache
+from brdf.compiler_options import compiler_options
 from fitting import measure_eval, plans
-from fitting.fit import clear_cache, fit, fit_batch
+from fitting.fit import (
+    _loss_data,
+    _residual_fn,
+    clear_cache,
+    fit,
+    fit_batch,
+    size_class,
+    stack_samples,
+)
+from fitting.lm import linearize
+from fitting.parametrize import Parametrization
 
 COUNT = 20000
 MATERIALS = ("Au", "Ag", "Cu", "Al")
@@ -85,6 +104,35 @@ def _timed_batch(sets):
     return results, time.perf_counter() - t0
 
 
+def jacobian_floor(sets, repeats: int = 20) -> dict:
+    """Compile seconds of the bare residual-and-Jacobian kernel of `ggx` with the `log` loss
+    on one padded sample set, the median seconds of one evaluation, and the floor for
+    fitting every set: compile + one evaluation per set."""
+    param = Parametrization.of("ggx")
+    one = jax.tree_util.tree_map(lambda a: a[0], stack_samples(sets[:1], size_class(COUNT)))
+    fn = _residual_fn(param, "log")
+
+    def normal_equations(y, data):
+        prepared = jax.tree_util.tree_map(lambda a: a[0], _loss_data("log", data, 1))
+        r, jac = linearize(fn, y, prepared)
+        augmented = jnp.concatenate([jac, r[:, None]], axis=1)
+        return augmented.T @ augmented  # JᵀJ, Jᵀr and Σr²
+
+    y = jnp.asarray([np.log(0.1), 0.0, 0.0, 0.0], jnp.float32)
+    t0 = time.perf_counter()
+    kernel = jax.jit(normal_equations).lower(y, one).compile(compiler_options("fit"))
+    t_compile = time.perf_counter() - t0
+    kernel(y, one).block_until_ready()
+    runs = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        kernel(y, one).block_until_ready()
+        runs.append(time.perf_counter() - t0)
+    t_eval = float(np.median(runs))
+    return {"jacobian_kernel_compile_s": t_compile, "evaluation_s": t_eval,
+            "floor_s": t_compile + len(sets) * t_eval}
+
+
 def main():
     # A fresh persistent compilation cache: the first compile is cold; (b) is then repeated
     # with the in-memory cache cleared, compiling from the disk cache, as a second
@@ -98,6 +146,7 @@ def main():
 
     batched, batch_time = _timed_batch(sets)
     warm, warm_time = _timed_batch(sets)
+    floor = jacobian_floor(sets)
     ours = _median_fit(one)  # compiled: run only
     scipy_runs = sorted((scipy_fit(one, y0) for _ in range(3)), key=lambda t: t[0])
     scipy_time, scipy_loss, _ = scipy_runs[1]
@@ -142,6 +191,7 @@ def main():
             "scipy_median_loss": float(np.median(scipy_losses)),
             "ours_not_worse_fraction": float(np.mean(
                 np.asarray(ours_losses) <= np.asarray(scipy_losses) * (1 + 1e-3))),
+            "floor": {**floor, "max_speedup": scipy_total / floor["floor_s"]},
         },
     }
     print(json.dumps(result, indent=1))
