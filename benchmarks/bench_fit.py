@@ -104,10 +104,14 @@ def _timed_batch(sets):
     return results, time.perf_counter() - t0
 
 
-def jacobian_floor(sets, repeats: int = 20) -> dict:
+def jacobian_floor(sets, y0, repeats: int = 20) -> dict:
     """Compile seconds of the bare residual-and-Jacobian kernel of `ggx` with the `log` loss
-    on one padded sample set, the median seconds of one evaluation, and the floor for
-    fitting every set: compile + one evaluation per set."""
+    on one padded sample set, the median seconds of one evaluation at `y0`, and the floor
+    for fitting every set: compile + one evaluation per set.
+
+    The kernel returns the normal equations as one product `[J r]ᵀ[J r]`, not through
+    `fitting.lm.normal_equations` (a loop over chunks and three products), which compiles
+    about 0.06 s slower: the barer kernel gives the tighter lower bound."""
     param = Parametrization.of("ggx")
     one = jax.tree_util.tree_map(lambda a: a[0], stack_samples(sets[:1], size_class(COUNT)))
     fn = _residual_fn(param, "log")
@@ -118,7 +122,7 @@ def jacobian_floor(sets, repeats: int = 20) -> dict:
         augmented = jnp.concatenate([jac, r[:, None]], axis=1)
         return augmented.T @ augmented  # JᵀJ, Jᵀr and Σr²
 
-    y = jnp.asarray([np.log(0.1), 0.0, 0.0, 0.0], jnp.float32)
+    y = jnp.asarray(y0, jnp.float32)
     t0 = time.perf_counter()
     kernel = jax.jit(normal_equations).lower(y, one).compile(compiler_options("fit"))
     t_compile = time.perf_counter() - t0
@@ -146,7 +150,7 @@ def main():
 
     batched, batch_time = _timed_batch(sets)
     warm, warm_time = _timed_batch(sets)
-    floor = jacobian_floor(sets)
+    floor = jacobian_floor(sets, y0)
     ours = _median_fit(one)  # compiled: run only
     scipy_runs = sorted((scipy_fit(one, y0) for _ in range(3)), key=lambda t: t[0])
     scipy_time, scipy_loss, _ = scipy_runs[1]
