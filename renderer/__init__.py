@@ -9,10 +9,13 @@ model each material needs.
 | `renderer.lights` | light sampling, emitters, the environment |
 | `renderer.integrators` | the shading modes (`opengl`, `direct`, `path`, `radiosity`) and the material table |
 | `renderer.reference` | the same scene rendered by Mitsuba |
+| `renderer.textures` | texture images from files and their evaluation at shading points |
 | `renderer.compare` | the main job: paired comparisons, selection, report, demo |
+| `renderer.inverse` | fitting materials to images |
 
-`renderer.scene` holds the arrays, `renderer.rendering` the image loop, `renderer.image` the
-image files, `renderer.workflow` and `renderer.cli` the `brdf-scene` command.
+`renderer.scene` holds the arrays, `renderer.rendering` the image loop (images are written
+by `common.exr` and `common.image`), `renderer.workflow` and `renderer.cli` the `brdf-scene`
+command.
 
 ```python
 from renderer import RenderOptions, load_stage, render

@@ -136,7 +136,7 @@ def render_file(
     `output_paths` are checked (`common.outputs.OutputPathError`).
     """
     from common.exr import NonFiniteError, write_exr
-    from renderer.image import write_png
+    from common.image import write_png
     from renderer.rendering import render
 
     from .usd import load_stage

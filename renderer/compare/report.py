@@ -26,7 +26,7 @@ import numpy as np
 
 from common.atomic import atomic_path
 from renderer.compare.metrics import flip_map
-from renderer.image import preview
+from common.image import preview
 
 
 def _pyplot():

@@ -30,7 +30,7 @@ from PIL import Image
 from common.atomic import atomic_path
 from common.colour import LUMINANCE
 from common.exr import FILE_MODE, write_exr
-from renderer.image import srgb_encode, write_png
+from common.image import srgb_encode, write_png
 from renderer.inverse.comparison import MaterialComparison
 from renderer.inverse.solve import ImageFit
 from renderer.inverse.targets import Target

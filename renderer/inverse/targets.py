@@ -5,7 +5,7 @@ measure something):
 
 - OpenEXR (`.exr`): linear radiance as it is (`common.exr.read_exr`; every pixel valid).
 - PNG and JPEG (`.png`, `.jpg`, `.jpeg`): 8-bit sRGB, decoded by the sRGB transfer
-  function (`renderer.image.srgb_decode`) and divided by `2^exposure`, the inverse of the
+  function (`common.image.srgb_decode`) and divided by `2^exposure`, the inverse of the
   previews `brdf-scene render` writes at `--exposure`. A pixel with a channel at 255 was
   clipped and says only "at least this bright": it is left out of the fit (`valid`).
 - Mitsuba's render of the scene with its ground truths (`mitsuba_target`): a different
@@ -39,7 +39,7 @@ from PIL import Image
 
 from common.exr import read_exr
 from renderer import trace
-from renderer.image import srgb_decode
+from common.image import srgb_decode
 from renderer.inverse.problem import find_material
 from renderer.scene import Camera, Scene
 from renderer.trace.camera import generate_rays

@@ -2,7 +2,7 @@
 `UsdTransform2d` shaders as `renderer.textures` nodes.
 
 - **`UsdUVTexture`**: `file` (resolved by USD's asset resolver, relative to the layer that
-  authors it; a file inside a `.usdz` package is read through the resolver), `sourceColorSpace` (`auto`, `raw`, `sRGB`; `renderer.texture_images`),
+  authors it; a file inside a `.usdz` package is read through the resolver), `sourceColorSpace` (`auto`, `raw`, `sRGB`; `renderer.textures.images`),
   `wrapS`/`wrapT` (`black`, `clamp`, `repeat`, `mirror`, or `useMetadata`: the file's own
   modes, else `black`), `scale`, `bias`, `fallback` (float4). Outputs `r`, `g`, `b`, `a`
   (one channel) and `rgb` (three). A file that cannot be read (missing, unreadable, UDIM
@@ -23,7 +23,7 @@ import tempfile
 import numpy as np
 from pxr import Ar, Sdf, UsdShade
 
-from renderer.texture_images import TextureFileError, read_texture
+from renderer.textures.images import TextureFileError, read_texture
 from renderer.textures import WRAPS, SceneTextures, TextureNode
 
 OUTPUT_CHANNELS = {"r": (0,), "g": (1,), "b": (2,), "a": (3,), "rgb": (0, 1, 2)}

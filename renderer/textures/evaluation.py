@@ -2,7 +2,7 @@
 
 **What a scene holds** (host side, built by `renderer.usd.textures`):
 
-- `SceneTextures`: the decoded images (`renderer.texture_images`, linear RGBA, row 0 at the
+- `SceneTextures`: the decoded images (`renderer.textures.images`, linear RGBA, row 0 at the
   top) and the texture nodes, one `TextureNode` per `UsdUVTexture` shader: its image (-1
   when the file could not be read: the node then returns its `fallback`), `wrapS`/`wrapT`,
   `scale`, `bias`, `fallback` and the affine map of its `st` (`UsdTransform2d`).
