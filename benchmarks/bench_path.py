@@ -9,7 +9,7 @@ At `--size` × `--size` (default 256) and `max_depth = 8`:
 2. our `path` mode and Mitsuba's `path` at each of `--spp` (default 4, 16, 64, 256), each
    timed after a warm-up render of the same shape (our time excludes compilation, reported
    apart; Mitsuba's kernels are cached by Dr.Jit after the warm-up), and the relative MSE
-   (`renderer.compare.metrics.rel_mse`) of each image against the reference;
+   (`renderer.statistics.metrics.rel_mse`) of each image against the reference;
 3. the **equal-error time ratio**: `log t` is fitted linearly in `log relMSE` for each
    renderer, and the ratio of our fitted time to Mitsuba's is taken at the geometric middle
    of the error range both cover (`ratio_at_errors` lists it at each of our errors too);
@@ -50,7 +50,7 @@ import numpy as np
 from common.compilation_cache import enable as enable_compilation_cache
 from common.compiler_options import compiler_options
 from renderer import trace
-from renderer.compare.metrics import rel_mse
+from renderer.statistics.metrics import rel_mse
 from renderer.integrators.base import Rays
 from renderer.integrators.path import PathIntegrator
 from renderer.integrators.radiosity import diffuse_scene

@@ -42,7 +42,7 @@ import numpy as np
 
 from brdf import Lambertian
 from renderer import trace
-from renderer.compare.metrics import rel_mse
+from renderer.statistics.metrics import rel_mse
 from renderer.reference.scene import render_reference
 from renderer.rendering import RenderOptions, render
 from renderer.trace.camera import generate_rays

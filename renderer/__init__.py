@@ -12,6 +12,7 @@ model each material needs.
 | `renderer.textures` | texture images from files and their evaluation at shading points |
 | `renderer.compare` | the main job: paired comparisons, selection, report, demo |
 | `renderer.inverse` | fitting materials to images |
+| `renderer.statistics` | paired errors with confidence bounds, image metrics (shared by `compare` and `inverse`) |
 
 `renderer.scene` holds the arrays, `renderer.rendering` the image loop (images are written
 by `common.exr` and `common.image`), `renderer.workflow` and `renderer.cli` the `brdf-scene`

@@ -163,7 +163,7 @@ def render_file(
     lines = [result.summary(scene)]
     lines.extend(f"warning: {w}" for w in loaded.warnings + result.warnings)
     if reference:
-        from renderer.compare.metrics import rel_mse
+        from renderer.statistics.metrics import rel_mse
         from renderer.integrators.radiosity import diffuse_scene
         from renderer.reference.scene import render_reference
 

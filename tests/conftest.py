@@ -110,9 +110,9 @@ def brdf_cases() -> dict:
 
 
 def rel_mse(test, reference):
-    """The relative MSE (`renderer.compare.metrics.rel_mse`) with the absolute `ε = 1e-2`
+    """The relative MSE (`renderer.statistics.metrics.rel_mse`) with the absolute `ε = 1e-2`
     that the renderer-against-Mitsuba limits of the tests were set with (their images have
     mean values of order 0.1 to 1; the metric's own default scales `ε` with the image)."""
-    from renderer.compare import metrics
+    from renderer.statistics import metrics
 
     return metrics.rel_mse(test, reference, epsilon=metrics.REL_MSE_EPS)

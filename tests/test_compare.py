@@ -4,7 +4,7 @@ cache and scene-weighted fits (so that both selections run).
 The glossy corner's answer is known: its floor and ball are Lambertian (their exact model is
 a candidate: `lambert` is selected and never loses to `truth`), and its walls are rough
 conductors (`lambert` is decided bad, `ggx` good). Every assertion rests on paired errors
-with their confidence bounds (`renderer.compare.stats`), far from the tolerance, so it does
+with their confidence bounds (`renderer.statistics.errors`), far from the tolerance, so it does
 not depend on the CPU that runs it. The comparison runs once for the module.
 """
 

@@ -13,10 +13,10 @@ import numpy as np
 import pytest
 from conftest import ROOT
 
-from renderer.compare import metrics
+from renderer.statistics import metrics
 from renderer.compare.cache import Cache, content_key, stage_fingerprint
 from renderer.compare.selection import CandidateDecision, _choice, combine, rank
-from renderer.compare.stats import relative_error, relative_error_to
+from renderer.statistics.errors import relative_error, relative_error_to
 
 SHAPE = (16, 16, 3)
 

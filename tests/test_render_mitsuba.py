@@ -4,7 +4,7 @@ UsdLux light type (a spot light among them) and a textured dome.
 
 **Criterion.** Each side renders twice with different seeds, `a`, `a'` (ours) and `b`, `b'`
 (Mitsuba, four times our samples per pixel). With `ā`, `b̄` the means of the two renders,
-the relative MSE (`renderer.compare.metrics.rel_mse`, with the absolute `ε = 1e-2` these
+the relative MSE (`renderer.statistics.metrics.rel_mse`, with the absolute `ε = 1e-2` these
 limits were set with: the images have mean values of order 0.1 to 1) of `ā` against `b̄`
 must be below 1e-3, or
 within twice the noise both carry: `rel_mse(a, a') / 4 + rel_mse(b, b') / 4` (two

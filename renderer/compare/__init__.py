@@ -4,11 +4,10 @@ illumination costs, in a scene.
 `pipeline` runs the steps; `material_fits` measures and fits the ground truths,
 `scene_pairs` finds where the scene's paths meet each material, `paired` renders model
 sets in batches of common seeds with one compiled kernel per mode, `units` makes each
-render batch a unit of work (in this process or on a Dask cluster), `stats` turns paired
-batches into errors with confidence bounds, `selection` decides per material, `cost`
-measures what each model costs to shade, `metrics` scores images against the reference,
-`cache` keeps results under keys of the whole composed stage, `report` writes the HTML
-report and `demo` is the small run of `./run.sh demo`. It may import everything below it:
+render batch a unit of work (in this process or on a Dask cluster), `selection` decides per
+material from the paired errors of `renderer.statistics`, `cost` measures what each model
+costs to shade, `cache` keeps results under keys of the whole composed stage, `report`
+writes the HTML report and `demo` is the small run of `./run.sh demo`. It may import everything below it:
 `brdf`, `fitting`, and the rest of `renderer`.
 """
 

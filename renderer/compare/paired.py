@@ -4,7 +4,7 @@
 set**) in any mode, batch by batch. Batch `b` of every set uses the seed `batch_seed(seed,
 b)`, so two sets rendered in the same batch share camera rays and the random numbers of
 every path vertex (`renderer.trace.rng.vertex_uniform`): their difference is the
-difference of the materials, with little noise (`renderer.compare.stats`). Every set is
+difference of the materials, with little noise (`renderer.statistics.errors`). Every set is
 rendered through the scene's `MaterialLayout` (the union of the model signatures of all
 sets), so each mode compiles once for the whole comparison; the compile count and seconds
 are kept per mode. Images are kept in memory (and, with a cache, on disk) by the content

@@ -18,8 +18,8 @@ For each scene, one step per function:
    options).
 6. **Renders** of every mode × model set (`truth`, and each candidate model on every
    material), in `batches` batches of common seeds (`renderer.compare.paired`): each set's
-   mean image against the reference (`renderer.compare.metrics`), and its paired error
-   against the truth set of the same mode with uncertainty (`renderer.compare.stats`). The
+   mean image against the reference (`renderer.statistics.metrics`), and its paired error
+   against the truth set of the same mode with uncertainty (`renderer.statistics.errors`). The
    truth set of a local mode against the truth of `path` is **local against global**, per
    material region: does this material need global illumination in this scene?
 7. **Selection** (`renderer.compare.selection`): per material, one at a time, the cheapest
@@ -71,11 +71,11 @@ from renderer import trace
 from renderer.compare import cost as cost_mod
 from renderer.compare.cache import Cache, content_key, stage_fingerprint
 from renderer.compare.material_fits import FitOutcome, FitSettings, fit_materials
-from renderer.compare.metrics import all_metrics
+from renderer.statistics.metrics import all_metrics
 from renderer.compare.paired import GLOBAL_MODE, MODES, PairedRenders, RenderFailed
 from renderer.compare.scene_pairs import ScenePairs, record_pairs, scene_losses
 from renderer.compare.selection import rank, select_materials
-from renderer.compare.stats import relative_error, relative_error_to
+from renderer.statistics.errors import relative_error, relative_error_to
 from renderer.reference import render_reference
 from renderer.scene import MaterialLayout, Scene
 from renderer.trace.camera import generate_rays
@@ -97,7 +97,7 @@ class CompareOptions:
     - `reference_spp`: Mitsuba's reference.
     - `max_depth`: path length limit of `path` and of the reference (Mitsuba's meaning).
     - `tolerance`: the largest relative RMS error `E` of a material's swap that is good
-      enough (`renderer.compare.stats`); `confidence`: of its one-sided bounds.
+      enough (`renderer.statistics.errors`); `confidence`: of its one-sided bounds.
     - `fit_weighting`: `uniform` (fits to the uniform plan) or `scene` (fits to the scene's
       own direction pairs; the report also gives the uniform fits' selection).
     - `scene_pairs`: pairs per material for the scene-weighted losses.

@@ -25,7 +25,7 @@ import math
 import numpy as np
 
 from common.atomic import atomic_path
-from renderer.compare.metrics import flip_map
+from renderer.statistics.metrics import flip_map
 from common.image import preview
 
 

@@ -3,7 +3,7 @@
 For each material with a ground truth, one at a time: the scene is rendered in the global
 mode with that material swapped to a candidate and every other material at its ground
 truth, in the same batches (seeds) as the truth render (`renderer.compare.paired`). The
-candidate's error is `E` of `renderer.compare.stats` over the whole image and over the
+candidate's error is `E` of `renderer.statistics.errors` over the whole image and over the
 material's own region (the pixels whose primary hit is the material), with its confidence
 bounds; each gives `good`, `bad` or `undecided` against the tolerance, and the candidate is
 
@@ -33,7 +33,7 @@ import numpy as np
 
 from brdf import AbstractBRDF, get_model
 from renderer.compare.paired import GLOBAL_MODE, PairedRenders
-from renderer.compare.stats import RelativeError, relative_error
+from renderer.statistics.errors import RelativeError, relative_error
 
 MIN_REGION_PIXELS = 4
 """A material covering fewer pixels than this is judged on the whole image alone."""
@@ -117,7 +117,7 @@ def select_materials(
     - `candidates`: per material name, the fitted model of each candidate name.
     - `ranked`: candidate names, cheapest first (`rank`).
     - `masks`: per material name, its region `(H, W)` (absent: no pixel).
-    - `tolerance`, `confidence`: of the decisions (`renderer.compare.stats`).
+    - `tolerance`, `confidence`: of the decisions (`renderer.statistics.errors`).
     - `batches`: batches per round; `max_batches`: the most a decision may use.
     - `mode`: the mode decisions are taken in; `label`: a prefix of the set names (so that
       two selections of one comparison, e.g. of two fit weightings, keep their renders).

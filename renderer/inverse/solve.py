@@ -26,7 +26,7 @@ solve's and `time_run` its run time divided by the number of materials, as a bat
 sample fit reports them), the fitted light scales, the fitted scene, its render with the
 solve's random numbers (the last evaluation's image), and a **check** at fresh seeds and
 more samples (`check_spp` per batch, `check_batches` batches): the relative RMS error
-against the target with a confidence interval (`renderer.compare.stats.relative_error_to`)
+against the target with a confidence interval (`renderer.statistics.errors.relative_error_to`)
 and every image loss of the batches' mean. The check tells the fit from the noise it was
 made with: a fit that only matched its own random numbers loses there.
 
@@ -53,7 +53,7 @@ from fitting.result import FitResult
 from fitting.termination import Termination
 from renderer import trace
 from renderer.compare.paired import render_options
-from renderer.compare.stats import RelativeError, relative_error_to
+from renderer.statistics.errors import RelativeError, relative_error_to
 from renderer.inverse.problem import (
     IMAGE_LOSSES,
     ImageObjective,
