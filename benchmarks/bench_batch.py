@@ -125,7 +125,7 @@ def render_batch_run(prepared, args, seed, client):
     start = time.perf_counter()
     images = []
     for scene, tree, sets in prepared:
-        renders = PairedRenders(scene, tree, None, width=args.width, height=args.width,
+        renders = PairedRenders(scene, tree, width=args.width, height=args.width,
                                 spp_per_batch=args.spp, seed=seed, max_depth=4,
                                 runner=runner)
         wanted = [(mode, name, models, args.batches) for mode in MODES

@@ -40,15 +40,8 @@ from scipy.optimize import least_squares
 from common.compilation_cache import enable as enable_compilation_cache
 from common.compiler_options import compiler_options
 from fitting import measure_eval, plans
-from fitting.fitter import (
-    _loss_data,
-    _residual_fn,
-    clear_cache,
-    fit,
-    fit_batch,
-    size_class,
-    stack_samples,
-)
+from fitting.compiled_solve import clear_cache, loss_data, residual_fn
+from fitting.fitter import fit, fit_batch, size_class, stack_samples
 from fitting.lm import linearize
 from fitting.parametrize import Parametrization
 
@@ -114,10 +107,10 @@ def jacobian_floor(sets, y0, repeats: int = 20) -> dict:
     about 0.06 s slower: the barer kernel gives the tighter lower bound."""
     param = Parametrization.of("ggx")
     one = jax.tree_util.tree_map(lambda a: a[0], stack_samples(sets[:1], size_class(COUNT)))
-    fn = _residual_fn(param, "log")
+    fn = residual_fn(param, "log")
 
     def normal_equations(y, data):
-        prepared = jax.tree_util.tree_map(lambda a: a[0], _loss_data("log", data, 1))
+        prepared = jax.tree_util.tree_map(lambda a: a[0], loss_data("log", data, 1))
         r, jac = linearize(fn, y, prepared)
         augmented = jnp.concatenate([jac, r[:, None]], axis=1)
         return augmented.T @ augmented  # JᵀJ, Jᵀr and Σr²

@@ -50,12 +50,12 @@ import numpy as np
 from common.compilation_cache import enable as enable_compilation_cache
 from common.compiler_options import compiler_options
 from renderer import trace
-from renderer.statistics.metrics import rel_mse
 from renderer.integrators.base import Rays
 from renderer.integrators.path import PathIntegrator
 from renderer.integrators.radiosity import diffuse_scene
 from renderer.reference.scene import render_reference
 from renderer.rendering import RenderOptions, render
+from renderer.statistics.metrics import rel_mse
 from renderer.trace.camera import generate_rays
 from renderer.trace.surface import surface_at
 from renderer.usd import load_stage

@@ -42,9 +42,9 @@ import numpy as np
 
 from brdf import Lambertian
 from renderer import trace
-from renderer.statistics.metrics import rel_mse
 from renderer.reference.scene import render_reference
 from renderer.rendering import RenderOptions, render
+from renderer.statistics.metrics import rel_mse
 from renderer.trace.camera import generate_rays
 from renderer.usd import load_stage
 

@@ -20,6 +20,7 @@ converted to RGB by Mitsuba itself), never typed in by hand.
 
 from __future__ import annotations
 
+import abc
 from typing import ClassVar
 
 import equinox as eqx
@@ -45,8 +46,10 @@ class AbstractFresnel(eqx.Module):
     def __check_init__(self):
         check_params(self)
 
+    @abc.abstractmethod
     def __call__(self, cos_theta):
-        raise NotImplementedError
+        """The reflectance `(..., 3)` at `cos_theta` (the cosine between the direction and
+        the microfacet normal)."""
 
     def normal_reflectance(self):
         """Reflectance at normal incidence, RGB `(3,)`."""

@@ -19,6 +19,7 @@ values and gradients); concrete values are checked and never altered.
 
 from __future__ import annotations
 
+import abc
 import dataclasses
 import math
 
@@ -56,7 +57,7 @@ def domain_converter(constraint: Constraint):
 
 
 @dataclasses.dataclass(frozen=True)
-class Constraint:
+class Constraint(abc.ABC):
     """Base class of parameter constraints: a closed interval `[lo, hi]` of natural values.
 
     `from_unconstrained` maps all of `R` into the domain, or (for `Positive`) into `(0, inf)`
@@ -91,11 +92,13 @@ class Constraint:
     def describe(self) -> str:
         return f"[{self.lo:g}, {self.hi:g}]"
 
+    @abc.abstractmethod
     def to_unconstrained(self, x) -> np.ndarray:
-        raise NotImplementedError
+        """The unconstrained coordinate of natural values `x` (NumPy)."""
 
+    @abc.abstractmethod
     def from_unconstrained(self, y):
-        raise NotImplementedError
+        """The natural values of unconstrained coordinates `y` (JAX, differentiable)."""
 
 
 @dataclasses.dataclass(frozen=True)

@@ -45,4 +45,16 @@ class Termination(enum.IntEnum):
 
     @property
     def converged(self) -> bool:
-        return self is Termination.successful
+        """Whether a tolerance was met (`converged` of the member's name)."""
+        return converged(self.name)
+
+
+NLOPT_CONVERGED = ("stopval_reached", "ftol_reached", "xtol_reached")
+"""The statuses of an nlopt stage (`fitting.solvers.NLOPT_RESULTS`) that meet a criterion."""
+
+
+def converged(status: str) -> bool:
+    """Whether a fit of `status` (`FitResult.status`: a `Termination` name, or an nlopt
+    stage's result) met a convergence criterion: `successful`, or one of `NLOPT_CONVERGED`.
+    The one definition of convergence of every fit."""
+    return status == Termination.successful.name or status in NLOPT_CONVERGED

@@ -11,7 +11,7 @@ result.aovs["depth"]    # (256, 256) camera-space depth in metres (0 where nothi
 
 **Modes** (`MODES`): `opengl` (`renderer.integrators.opengl`), `direct` (`renderer.integrators.direct`), `path`
 (`renderer.integrators.path`) and `radiosity` (`renderer.integrators.radiosity`); a mode is a function
-`(scene, options, tree, stage) -> AbstractIntegrator` in `MODES`.
+`(scene, options, tree) -> AbstractIntegrator` in `MODES`.
 
 **Chunks.** The image's `width × height × spp` camera samples are processed in chunks of at
 most `chunk_samples` samples: all rows and as many samples per pixel as fit (a divisor of
@@ -213,14 +213,14 @@ class RenderResult:
         return line
 
 
-def _opengl(scene: Scene, options: RenderOptions, tree, stage) -> AbstractIntegrator:
+def _opengl(scene: Scene, options: RenderOptions, tree) -> AbstractIntegrator:
     eye, backward = camera_axes(scene.camera.to_world)
     textures = gl_textures(scene, half_vector=options.half_vector)
     return OpenGLIntegrator(
         with_cutouts(tree, scene.geometry, None if textures is None else textures.textures,
                      scene.materials),
         scene.geometry,
-        *gl_scene(scene, stage, half_vector=options.half_vector, ambient=options.ambient),
+        *gl_scene(scene, half_vector=options.half_vector, ambient=options.ambient),
         jnp.asarray(eye),
         jnp.asarray(backward),
         options.shading,
@@ -230,17 +230,17 @@ def _opengl(scene: Scene, options: RenderOptions, tree, stage) -> AbstractIntegr
     )
 
 
-def _direct(scene: Scene, options: RenderOptions, tree, stage) -> AbstractIntegrator:
+def _direct(scene: Scene, options: RenderOptions, tree) -> AbstractIntegrator:
     return DirectIntegrator.from_scene(scene, tree, shadows=options.shadows)
 
 
-def _path(scene: Scene, options: RenderOptions, tree, stage) -> AbstractIntegrator:
+def _path(scene: Scene, options: RenderOptions, tree) -> AbstractIntegrator:
     return PathIntegrator.from_scene(scene, tree, max_depth=options.max_depth,
                                      rr_depth=options.rr_depth,
                                      hide_emitters=options.hide_emitters)
 
 
-def _radiosity(scene: Scene, options: RenderOptions, tree, stage) -> AbstractIntegrator:
+def _radiosity(scene: Scene, options: RenderOptions, tree) -> AbstractIntegrator:
     if scene.geometry.instances is not None:  # patches are world triangles: copy instances out
         scene = dataclasses.replace(scene, geometry=scene.geometry.flattened())
         tree = trace.build(scene.geometry)
@@ -336,15 +336,13 @@ def _compiled(integrator, camera, key, width, rows, spp):
     return _KERNELS.compiled(signature, make, dyn, camera, key)
 
 
-def render(scene: Scene, options: RenderOptions, *, stage=None, tree=None) -> RenderResult:
+def render(scene: Scene, options: RenderOptions, *, tree=None) -> RenderResult:
     """Render `scene` as `options` say (module docstring).
 
     **Arguments:**
 
     - `scene`: a loaded `Scene`.
     - `options`: `RenderOptions`.
-    - `stage`: the scene's `Usd.Stage`, for the OpenGL custom attributes (default: the
-      scene's file reopened).
     - `tree`: a BVH of the scene's triangles to reuse (default: built here).
 
     **Returns:** a `RenderResult`. Raises `common.memory.MemoryLimitError` before any work
@@ -358,7 +356,7 @@ def render(scene: Scene, options: RenderOptions, *, stage=None, tree=None) -> Re
     if tree is None:
         tree = jax.block_until_ready(trace.build(scene.geometry))
     build_s = time.perf_counter() - start
-    integrator = MODES[options.mode](scene, options, tree, stage)
+    integrator = MODES[options.mode](scene, options, tree)
     w, h, spp = options.width, options.height, options.spp
     rows, samples = chunking(w, h, spp, options.chunk_samples)
     bands, passes = math.ceil(h / rows), spp // samples

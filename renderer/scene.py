@@ -399,6 +399,9 @@ class MaterialRecord:
       attributes, as Python values (e.g. for mapping to the OpenGL lighting model).
     - `textures`: how textures drive its inputs (`renderer.textures.MaterialTextures`), or
       None.
+    - `opengl`: the OpenGL mode's custom coefficients authored on the material
+      (`{"opengl:kd": value, ...}`, read once by `renderer.usd.opengl`; they win over the
+      mapping of `renderer.integrators.opengl_mapping`).
     """
 
     name: str
@@ -408,6 +411,7 @@ class MaterialRecord:
     mitsuba: Mapping[str, Any] | None = None
     inputs: Mapping[str, Any] = dataclasses.field(default_factory=dict)
     textures: MaterialTextures | None = None
+    opengl: Mapping[str, np.ndarray] = dataclasses.field(default_factory=dict)
 
     @property
     def texture_binding(self) -> MaterialTextures | None:
@@ -526,6 +530,8 @@ class Scene:
     - `materials`: the material table, indexed by `geometry.material`.
     - `prim_names`: prim paths, indexed by `geometry.prim`.
     - `light_names`: for each light type, the prim path of each row.
+    - `light_opengl`: for each light type, the OpenGL mode's custom attributes of each row
+      (`renderer.usd.opengl`; a type or row without them has none).
     - `info`: the stage's path, time, axis and unit.
     - `layout`: the model signatures the render kernels are compiled for
       (`MaterialLayout`; None: those of `materials`). A comparison sets the union of the
@@ -541,6 +547,8 @@ class Scene:
     prim_names: tuple[str, ...]
     light_names: Mapping[str, tuple[str, ...]]
     info: StageInfo
+    light_opengl: Mapping[str, tuple[Mapping[str, np.ndarray], ...]] = dataclasses.field(
+        default_factory=dict)
     layout: MaterialLayout | None = None
     textures: SceneTextures | None = None
 

@@ -163,9 +163,9 @@ def render_file(
     lines = [result.summary(scene)]
     lines.extend(f"warning: {w}" for w in loaded.warnings + result.warnings)
     if reference:
-        from renderer.statistics.metrics import rel_mse
         from renderer.integrators.radiosity import diffuse_scene
         from renderer.reference.scene import render_reference
+        from renderer.statistics.metrics import rel_mse
 
         integrator = REFERENCE_INTEGRATOR[options.mode]
         solved = diffuse_scene(scene)[0] if options.mode == "radiosity" else scene

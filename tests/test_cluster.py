@@ -212,7 +212,7 @@ def _renders(scene_parts, runner=None, cache=None):
     from renderer.compare.paired import PairedRenders
 
     scene, tree, swap = scene_parts
-    renders = PairedRenders(scene, tree, None, width=12, height=12, spp_per_batch=2, seed=0,
+    renders = PairedRenders(scene, tree, width=12, height=12, spp_per_batch=2, seed=0,
                             max_depth=3, runner=runner, cache=cache, scene_key="test")
     # the OpenGL mode: the cheapest kernel to compile, and the one whose workers open the stage
     wanted = [("opengl", "truth", {}, 3), ("opengl", "swap", swap, 3)]

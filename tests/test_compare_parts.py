@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 from conftest import ROOT
 
-from renderer.statistics import metrics
 from renderer.compare.cache import Cache, content_key, stage_fingerprint
 from renderer.compare.selection import CandidateDecision, _choice, combine, rank
+from renderer.statistics import metrics
 from renderer.statistics.errors import relative_error, relative_error_to
 
 SHAPE = (16, 16, 3)

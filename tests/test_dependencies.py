@@ -106,3 +106,21 @@ def test_the_check_sees_an_undeclared_import(tmp_path):
 def test_every_import_is_declared(trees, extra):
     problems = undeclared(trees, declared(extra))
     assert not problems, "\n".join(problems)
+
+
+USD_READERS = ("renderer/usd/", "fitting/usd_export.py", "renderer/inverse/layer.py",
+               "renderer/compare/cache.py", "common/mtlx.py")
+"""The modules that may import `pxr`: the USD readers, the layer writers, the stage
+fingerprint, and `common.mtlx` (MaterialX documents into USD shader networks)."""
+
+
+def test_only_the_usd_readers_and_writers_import_pxr():
+    """After `renderer.usd` has built the `Scene` no module sees a USD stage (DESIGN.md):
+    no integrator, unit of work or render function imports `pxr`."""
+    importers = []
+    for tree in ("brdf", "common", "fitting", "renderer"):
+        for path in sorted((ROOT / tree).rglob("*.py")):
+            where = path.relative_to(ROOT).as_posix()
+            if "pxr" in third_party_imports(path) and not where.startswith(USD_READERS):
+                importers.append(where)
+    assert not importers, f"modules outside the USD readers that import pxr: {importers}"

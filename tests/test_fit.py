@@ -176,7 +176,7 @@ def test_batch_matches_single_fits_and_compiles_once():
 def test_small_sets_run_vectorised_in_padded_groups():
     """20 sets of 256 samples: groups of 16 side by side (`lanes_for`), the last group
     padded; every set gets the result its own fit gives."""
-    from fitting.fitter import lanes_for
+    from fitting.compiled_solve import lanes_for
 
     albedos = np.linspace(0.1, 0.9, 20)
     sets = [own_samples("lambert", plans.uniform(256, seed=4), albedo=[a, 0.3, 0.6])

@@ -24,10 +24,10 @@ from PIL import Image
 from typer.testing import CliRunner
 
 from brdf import get_model
+from common.image import srgb_decode
 from fitting.result import load_results
 from renderer import trace
 from renderer.cli import app
-from common.image import srgb_decode
 from renderer.inverse import ImageFitOptions, Target, fit_image, read_target
 from renderer.inverse.problem import ImageObjective, Unknowns, image_losses, with_unknowns
 from renderer.inverse.targets import check_target, material_mask, read_mask

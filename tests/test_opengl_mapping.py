@@ -1,14 +1,15 @@
 """The OpenGL mode's custom material attributes (`opengl:ka`, `kd`, `ks`, `emission`,
-`shininess`) in each place `renderer.integrators.opengl_mapping` reads them: the surface
-shader's inputs (authored, or connected to the material's interface), the material prim's
-interface inputs, and the material prim's own attributes."""
+`shininess`) in each place `renderer.usd.opengl` reads them when the stage is loaded: the
+surface shader's inputs (authored, or connected to the material's interface), the material
+prim's interface inputs, and the material prim's own attributes; and that they travel with
+the scene (`MaterialRecord.opengl`), so that no render opens the stage again."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from renderer.integrators.opengl_mapping import gl_materials, scene_stage
+from renderer.integrators.opengl_mapping import gl_materials
 from renderer.rendering import RenderOptions, render
 from renderer.usd import load_stage
 
@@ -77,24 +78,28 @@ def scene(tmp_path_factory):
 
 
 def test_material_attributes_are_read_in_every_documented_place(scene):
-    kd = np.asarray(gl_materials(scene, scene_stage(scene), half_vector=False).kd)
+    kd = np.asarray(gl_materials(scene, half_vector=False).kd)
     for record, row in zip(scene.materials, kd, strict=True):
         expected = MATERIALS[record.name.rsplit("/", 1)[1]][1]
         np.testing.assert_allclose(row, expected, rtol=1e-6, err_msg=record.name)
 
 
-def test_without_the_stage_the_loader_s_copy_is_used(scene):
-    """An in-memory stage that is not passed: the shader's authored inputs and the material
-    prim's `custom` attributes, as the loader kept them (`MaterialRecord.inputs`)."""
-    kd = np.asarray(gl_materials(scene, None, half_vector=False).kd)
-    names = [r.name.rsplit("/", 1)[1] for r in scene.materials]
-    for name in ("custom_prim_attribute", "shader_input", "shader_over_prim"):
-        np.testing.assert_allclose(kd[names.index(name)], MATERIALS[name][1], rtol=1e-6)
+def test_the_attributes_travel_with_the_scene(tmp_path):
+    """Loaded once, the scene renders its custom attributes with the file gone: nothing
+    after the loader reads the stage."""
+    path = tmp_path / "gone.usda"
+    text = material("prim_attribute", "\n        color3f opengl:kd = (1, 0, 0)")
+    path.write_text(f'#usda 1.0\n(\n    metersPerUnit = 1\n)\ndef Scope "M"\n{{{text}\n}}\n'
+                    f'{cube("box", "prim_attribute", 0)}\n')
+    scene = load_stage(path).scene
+    path.unlink()
+    np.testing.assert_allclose(np.asarray(gl_materials(scene, half_vector=False).kd)[0],
+                               (1, 0, 0), rtol=1e-6)
 
 
 def test_the_opengl_mode_renders_a_material_prim_attribute(tmp_path):
     """`opengl:kd = (1, 0, 0)` and `opengl:ks = 0` on the material prim make the cube red in
-    the image (the mode reopens the stage's file): under the default light, green and blue
+    the image (read when the stage is loaded): under the default light, green and blue
     are 0."""
     path = tmp_path / "red.usda"
     text = material("prim_attribute", "\n        color3f opengl:kd = (1, 0, 0)\n"

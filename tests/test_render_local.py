@@ -21,9 +21,9 @@ import pytest
 from conftest import ROOT, shared_file
 
 from common.exr import NonFiniteError, read_exr, write_exr
+from common.image import preview, write_png
 from renderer import lights as L
 from renderer import rendering as R
-from common.image import preview, write_png
 from renderer.integrators.base import AbstractIntegrator, PixelSamples
 from renderer.integrators.opengl_mapping import gl_lights, gl_materials
 from renderer.rendering import RenderOptions, band_camera, chunking, render

@@ -3,7 +3,7 @@ coordinates stuck on a bound from the user's seed, differ from round to round, k
 coordinates, stop when nothing is saturated, and recover a fit that a start on a bound
 would otherwise lose.
 
-The round mechanics are tested with a stand-in for the compiled solve (`_run_lsq`) that
+The round mechanics are tested with a stand-in for the compiled solve (`run_lsq`) that
 records its starting points, so that they compile nothing; one real fit shows the rescue at
 work.
 """
@@ -14,7 +14,8 @@ import numpy as np
 import pytest
 
 from fitting import Samples, fitter, measure_eval, plans
-from fitting.fitter import SolveOutput, fit, size_class
+from fitting.compiled_solve import SolveOutput
+from fitting.fitter import fit, size_class
 from fitting.parametrize import Parametrization
 
 MODEL = "ggx+lambert"
@@ -41,7 +42,7 @@ def output(y: np.ndarray, objective: np.ndarray) -> SolveOutput:
 
 
 class RecordingSolve:
-    """Stands in for `fitter._run_lsq`: records the starting points `(B, S, P)` of every call.
+    """Stands in for `fitting.compiled_solve.run_lsq` in `fitter`: records the starting points `(B, S, P)` of every call.
     The first call (the ordinary solve) ends at `first_best`; a rescue call ends at its first
     start with the objective `rescue_objective(round)`, a number or one per set (1.0: no
     better than the first)."""
@@ -51,7 +52,7 @@ class RecordingSolve:
         self.rescue_objective = rescue_objective
         self.starts: list[np.ndarray] = []
 
-    def __call__(self, param, loss, solver, max_steps, y0s, data, coarse=1):
+    def __call__(self, settings, y0s, data):
         self.starts.append(np.array(y0s))
         batch = y0s.shape[0]
         if len(self.starts) == 1:
@@ -64,7 +65,7 @@ def rescue_starts(monkeypatch, first_best, seed, starts=4, **kwargs):
     """The starting points of every rescue round of a two-set `fit_batch` whose ordinary
     solve ends at `first_best (2, P)`."""
     solve = RecordingSolve(first_best, **kwargs)
-    monkeypatch.setattr(fitter, "_run_lsq", solve)
+    monkeypatch.setattr(fitter, "run_lsq", solve)
     fitter.fit_batch(MODEL, [tiny_samples(), tiny_samples()], starts=starts, seed=seed)
     return solve.starts[1:]
 
@@ -128,7 +129,7 @@ def test_the_rescued_result_is_kept_only_where_it_is_better(monkeypatch):
     later rounds start again from that."""
     solve = RecordingSolve(np.stack([stuck(0), stuck(0)]),
                            rescue_objective=lambda call: np.array([0.5, 2.0]))
-    monkeypatch.setattr(fitter, "_run_lsq", solve)
+    monkeypatch.setattr(fitter, "run_lsq", solve)
     better, worse = fitter.fit_batch(MODEL, [tiny_samples(), tiny_samples()], starts=2, seed=3)
     rescued = solve.starts[1][0, 0, :]  # where set 0's first rescue solve ended
     assert better.value == 0.5 and better.on_bound == []

@@ -85,13 +85,13 @@ def test_jax_and_optimistix_solvers_recover_a_ggx_conductor(solver, samples, ref
 def test_each_nlopt_stage_on_its_own_then_polished(solver, samples, reference, true_f0,
                                                    monkeypatch):
     polish_starts = []
-    polish = fitter._run_lsq
+    polish = fitter.run_lsq
 
-    def recording_polish(param, loss, name, max_steps, y0s, data, coarse=1):
+    def recording_polish(settings, y0s, data):
         polish_starts.append(np.array(y0s))
-        return polish(param, loss, name, max_steps, y0s, data, coarse)
+        return polish(settings, y0s, data)
 
-    monkeypatch.setattr(fitter, "_run_lsq", recording_polish)
+    monkeypatch.setattr(fitter, "run_lsq", recording_polish)
     result = fit("ggx", samples, loss="log", solver=solver, starts=2, seed=1)
     assert_converged(result, reference, true_f0)  # polished
     assert result.solver == solver

@@ -27,8 +27,8 @@ from renderer.integrators.materials import MaterialDispatch
 from renderer.reference.scene import load_scene
 from renderer.rendering import RenderOptions, render
 from renderer.scene import MaterialLayout
-from renderer.textures.images import TextureFileError, read_texture
 from renderer.textures import SceneTextures, TextureNode, TextureSet, lookup
+from renderer.textures.images import TextureFileError, read_texture
 from renderer.usd import load_stage
 
 SIZE = 16

@@ -11,7 +11,8 @@
 | `clearcoat` `c` | 0 | second lobe `GGX(α = clearcoatRoughness², GeneralizedSchlick(c · R, c))`: the white coat's Schlick curve `R → 1` weighted by `c` |
 | `clearcoatRoughness` | 0.01 | the coat's roughness |
 | `emissiveColor` | (0, 0, 0) | emitted radiance |
-| `opacity`, `opacityThreshold`, `displacement` | 1, 0, 0 | not represented (noted when not at the default) |
+| `opacity`, `opacityThreshold` | 1, 0 | not part of the BRDF: the renderer cuts the surface out where a textured opacity is below a positive threshold (`renderer.textures.cut_out`); a constant opacity is noted when not 1 |
+| `displacement` | 0 | not represented (noted when not at the default) |
 | `normal` | (0, 0, 1) | a constant is not represented (noted); a texture on it is a normal map that the renderer applies to the shading frame (`renderer.textures`) |
 | `occlusion` | 1 | ignored: it only affects indirect light in real-time renderers |
 

@@ -77,7 +77,7 @@ class PairedRenders:
     **Arguments:**
 
     - `scene`: the scene with its ground truths and the `layout` of every set to render.
-    - `tree`: its BVH; `stage`: its `Usd.Stage` (for the OpenGL mode's light attributes).
+    - `tree`: its BVH.
     - `width`, `height`, `spp_per_batch`, `seed`, `max_depth`: the renders.
     - `runner`: where the renders run (`common.units.Runner`; default: this process).
     - `cache`: where each batch's image is kept as it finishes (`renders/<key>.npz`, the
@@ -86,19 +86,19 @@ class PairedRenders:
       render's key.
     """
 
-    def __init__(self, scene: Scene, tree, stage, *, width: int, height: int,
+    def __init__(self, scene: Scene, tree, *, width: int, height: int,
                  spp_per_batch: int, seed: int, max_depth: int, runner: Runner | None = None,
                  cache: Cache | None = None, scene_key: str = ""):
         if scene.layout is None:
             raise ValueError("PairedRenders needs a scene with the layout of every model set")
-        self.scene, self.tree, self.stage = scene, tree, stage
+        self.scene, self.tree = scene, tree
         self.width, self.height = width, height
         self.spp_per_batch, self.seed, self.max_depth = spp_per_batch, seed, max_depth
         self.runner = runner or Runner()
         self.cache = cache
         self.geometry = units.geometry_key(scene)
         self.input = units.scene_input(scene, scene_key, self.geometry)
-        units.remember(self.geometry, tree, stage, scene.info.path)
+        units.remember(self.geometry, tree)
         self.costs: dict[str, ModeCost] = {}
         self._images: dict[str, np.ndarray] = {}
         self._seconds: dict[str, float] = {}

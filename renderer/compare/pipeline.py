@@ -71,18 +71,20 @@ from renderer import trace
 from renderer.compare import cost as cost_mod
 from renderer.compare.cache import Cache, content_key, stage_fingerprint
 from renderer.compare.material_fits import FitOutcome, FitSettings, fit_materials
-from renderer.statistics.metrics import all_metrics
 from renderer.compare.paired import GLOBAL_MODE, MODES, PairedRenders, RenderFailed
 from renderer.compare.scene_pairs import ScenePairs, record_pairs, scene_losses
 from renderer.compare.selection import rank, select_materials
-from renderer.statistics.errors import relative_error, relative_error_to
 from renderer.reference import render_reference
 from renderer.scene import MaterialLayout, Scene
+from renderer.statistics.errors import relative_error, relative_error_to
+from renderer.statistics.metrics import all_metrics
 from renderer.trace.camera import generate_rays
-from renderer.usd import load_stage, open_stage
+from renderer.usd import load_stage
 
 FIT_WEIGHTINGS = ("uniform", "scene")
 SCENE_PAIR_SPP = 4
+UNBOUNDED_PAIR_VERTICES = 8
+"""Path vertices the scene pairs record when `max_depth` is unbounded (-1)."""
 """Samples per pixel of the paths that record the scene's direction pairs."""
 
 
@@ -409,6 +411,13 @@ def compare_scene(path, options: CompareOptions, out_dir, cache_dir,
     return result
 
 
+def _pair_bounces(max_depth: int) -> int:
+    """The path vertices the scene pairs record for a `max_depth` (Mitsuba's meaning: 1 is
+    the camera's own hits, -1 unbounded): `max_depth - 1`, at least the primary hit, and
+    `UNBOUNDED_PAIR_VERTICES` when unbounded."""
+    return max(max_depth - 1, 1) if max_depth > 0 else UNBOUNDED_PAIR_VERTICES
+
+
 def _compare(path: Path, options: CompareOptions, out: Path, cache: Cache, say,
              runner: Runner) -> SceneResult:
     """One scene through the steps of the module docstring."""
@@ -416,7 +425,6 @@ def _compare(path: Path, options: CompareOptions, out: Path, cache: Cache, say,
     scene = loaded.scene
     result = SceneResult(str(path), scene.summary(), stage_fingerprint(path))
     result.warnings.extend(str(w) for w in loaded.warnings)
-    stage = open_stage(path)
     tree = trace.build(scene.geometry)
 
     say("truth materials")
@@ -428,7 +436,7 @@ def _compare(path: Path, options: CompareOptions, out: Path, cache: Cache, say,
     say("scene pairs")
     pairs = record_pairs(truth_scene, tree, width=options.width, height=options.height,
                          spp=SCENE_PAIR_SPP, seed=options.seed, count=options.scene_pairs,
-                         bounces=options.max_depth - 1 if options.max_depth > 1 else 8)
+                         bounces=_pair_bounces(options.max_depth))
 
     say("measure and fit")
     candidates = _fit_candidates(scene, options, cache, out, pairs, result, say, runner)
@@ -449,7 +457,7 @@ def _compare(path: Path, options: CompareOptions, out: Path, cache: Cache, say,
     result.reference_image = ref_image
     masks = regions(scene, material_ids(scene, tree, options.width, options.height))
 
-    renders = PairedRenders(truth_scene, tree, stage, width=options.width,
+    renders = PairedRenders(truth_scene, tree, width=options.width,
                             height=options.height, spp_per_batch=options.spp_per_batch,
                             seed=options.seed, max_depth=options.max_depth, runner=runner,
                             cache=cache, scene_key=result.fingerprint)
@@ -551,7 +559,7 @@ def _final_check(renders, result, chosen, options, masks, ref_image, out, per_mo
         "error": _error_dict(batches, truth, masks, options.confidence),
         "metrics": all_metrics(image, ref_image, masks),
         "truth_metrics": all_metrics(truth.mean(axis=0), ref_image, masks)}
-    truth_cost = {n: per_truth[n] for n in per_truth}
+    truth_cost = dict(per_truth)
     mix_cost = {n: per_model[c["model"]] if c["model"] != "truth" else per_truth.get(n, 0.0)
                 for n, c in result.selection["materials"].items()}
     result.cost["mix_truth_ns"] = cost_mod.mix_cost_ns(truth_cost, pairs.visits)

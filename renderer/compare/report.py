@@ -25,8 +25,8 @@ import math
 import numpy as np
 
 from common.atomic import atomic_path
-from renderer.statistics.metrics import flip_map
 from common.image import preview
+from renderer.statistics.metrics import flip_map
 
 
 def _pyplot():

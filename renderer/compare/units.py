@@ -11,10 +11,10 @@ goes stale, and the image is the same wherever the unit runs.
 (its key: `scene_key`, the content of its arrays, material models, names and layout, and a
 caller's `base`, e.g. the stage fingerprint). A worker builds the BVH of a geometry (keyed by
 `geometry_key`: scenes that differ in their materials or lights share it) once and keeps it
-for the units that follow (`prepared`, the last `KEEP` geometries), and opens a stage for
-the OpenGL mode's light attributes once per file (`scene.info.path`: workers elsewhere need
-the stage on a shared file system for that mode). The coordinator hands the tree and stage
-it already has to `remember`, so units it runs itself rebuild nothing.
+for the units that follow (`prepared`, the last `KEEP` geometries). Everything else a
+render needs travels in the scene's arrays and records (the OpenGL mode's custom attributes
+included), so no worker opens a stage or a file. The coordinator hands the tree it already
+has to `remember`, so units it runs itself rebuild nothing.
 """
 
 from __future__ import annotations
@@ -36,10 +36,9 @@ from renderer.rendering import RenderOptions, render
 from renderer.scene import Scene, model_signature
 
 KEEP = 4
-"""Geometries whose BVH (and stages whose `Usd.Stage`) a process keeps between units."""
+"""Geometries whose BVH a process keeps between units."""
 
 _TREES: OrderedDict = OrderedDict()
-_STAGES: OrderedDict = OrderedDict()
 _LOCK = threading.Lock()
 
 
@@ -61,14 +60,15 @@ def scene_key(scene: Scene, base: str = "", geometry: str | None = None) -> str:
     `geometry_key`, when known), lights, camera, textures, every material's name, model,
     emission and inputs, and its layout's signatures."""
     materials = [(r.name, tree_key(r.model), np.asarray(r.emission), r.source,
-                  r.mitsuba, r.inputs) for r in scene.materials]
+                  r.mitsuba, r.inputs, dict(r.opengl)) for r in scene.materials]
     layout = None if scene.layout is None else [
         (str(model_signature(g.template)), g.members) for g in scene.layout.groups]
     textures = None if scene.textures is None else (
         list(scene.textures.images), [str(n) for n in scene.textures.nodes])
     return content_key("scene", base, geometry or geometry_key(scene),
                        tree_key((scene.lights, scene.camera)), materials, scene.prim_names,
-                       dict(scene.light_names), str(scene.info), layout, textures)
+                       dict(scene.light_names), dict(scene.light_opengl), str(scene.info),
+                       layout, textures)
 
 
 def scene_input(scene: Scene, base: str = "", geometry: str | None = None) -> Shared:
@@ -76,34 +76,20 @@ def scene_input(scene: Scene, base: str = "", geometry: str | None = None) -> Sh
     return Shared(scene_key(scene, base, geometry), scene)
 
 
-def remember(geometry: str, tree, stage=None, path: str | None = None) -> None:
-    """Keep `tree` as the BVH of the geometry of key `geometry` (and `stage` as the stage of
-    the file `path`), for `prepared`."""
+def remember(geometry: str, tree) -> None:
+    """Keep `tree` as the BVH of the geometry of key `geometry`, for `prepared`."""
     _keep(_TREES, geometry, tree)
-    if stage is not None and path:
-        _keep(_STAGES, path, stage)
 
 
-def prepared(geometry: str, scene: Scene, *, need_stage: bool):
-    """`(tree, stage)` of `scene` (its geometry of key `geometry`), built and opened on first
-    use in this process; the stage only when `need_stage`, else None."""
+def prepared(geometry: str, scene: Scene):
+    """The BVH of `scene` (its geometry of key `geometry`), built on first use in this
+    process."""
     with _LOCK:
         tree = _TREES.get(geometry)
     if tree is None:
         tree = jax.block_until_ready(trace.build(scene.geometry))
         _keep(_TREES, geometry, tree)
-    if not need_stage:
-        return tree, None
-    path = scene.info.path
-    with _LOCK:
-        stage = _STAGES.get(path)
-    if stage is None:
-        from renderer.integrators.opengl_mapping import scene_stage
-
-        stage = scene_stage(scene)
-        if stage is not None:
-            _keep(_STAGES, path, stage)
-    return tree, stage
+    return tree
 
 
 def with_models(scene: Scene, models: Mapping[str, AbstractBRDF]) -> Scene:
@@ -118,8 +104,8 @@ def render_unit(scene: Scene, geometry: str, models: Mapping[str, AbstractBRDF],
     """Render `scene` (its geometry of key `geometry`) with `models` replacing its materials
     of those names, as `options` say: `image (H, W, 3)` float32, and the kernels
     `compiles`, their `compile_s`, the `render_s` and the `nonfinite` samples dropped."""
-    tree, stage = prepared(geometry, scene, need_stage=options.mode == "opengl")
-    result = render(with_models(scene, models), options, stage=stage, tree=tree)
+    tree = prepared(geometry, scene)
+    result = render(with_models(scene, models), options, tree=tree)
     return {"image": np.asarray(result.image, np.float32), "compiles": int(result.compiles),
             "compile_s": float(result.compile_s), "render_s": float(result.render_s),
             "nonfinite": int(result.nonfinite)}

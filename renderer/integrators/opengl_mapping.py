@@ -57,21 +57,15 @@ lights); `cone:softness` and `focusTint` have no OpenGL counterpart and are igno
 | light | `opengl:attenuation` | `float3` `(a, b, c)` |
 | light | `opengl:spotExponent`, `opengl:spotCutoff` | `float` (cutoff in degrees) |
 
-A material attribute `opengl:NAME` is found, first to last, as an input of the material's
-surface shader (`inputs:opengl:NAME`, also where it is connected to the material's interface),
-as an interface input of the material prim (`inputs:opengl:NAME`), or as an attribute of the
-material prim itself (`opengl:NAME`, `custom` or not). Material and light attributes are read
-from the stage at the scene's time code, through the prim paths of `MaterialRecord.name` and
-`Scene.light_names` (the loader keeps only the values it renders with); without a stage, the
-materials' attributes come from what the loader kept (`MaterialRecord.inputs`: the shader's
-authored inputs and the material prim's `custom` attributes). Emissive triangles and the
-loader's default light (no prim) take no attributes.
+The attributes are read from the stage once, when the scene is built
+(`renderer.usd.opengl`, which says where a material's are found); here they come from
+`MaterialRecord.opengl` and `Scene.light_opengl`. Emissive triangles and the loader's
+default light (no prim) take no attributes.
 """
 
 from __future__ import annotations
 
 import math
-import os
 
 import jax.numpy as jnp
 import numpy as np
@@ -83,8 +77,6 @@ from renderer.scene import Scene
 from renderer.textures import TextureSet
 
 MATERIAL_ATTRIBUTES = ("ka", "kd", "ks", "emission", "shininess")
-LIGHT_ATTRIBUTES = ("ambient", "diffuse", "specular", "attenuation", "spotExponent",
-                    "spotCutoff")
 _NO_SPOT = math.pi
 
 
@@ -132,60 +124,35 @@ def _coefficients(lobes, half_vector: bool):
     return kd, ks, shininess
 
 
-def material_coefficients(record, *, half_vector: bool,
-                          attributes=None) -> dict[str, np.ndarray]:
+def material_coefficients(record, *, half_vector: bool) -> dict[str, np.ndarray]:
     """`{ka, kd, ks, emission (3,), shininess ()}` of one `MaterialRecord` (module
-    docstring), with the custom `attributes` (`{"opengl:kd": value, ...}`; default: the
-    record's `inputs`) applied."""
+    docstring), with its custom attributes (`record.opengl`) applied."""
     kd, ks, shininess = _coefficients(_lobes(record.model), half_vector)
     out = {"ka": kd, "kd": kd, "ks": ks, "emission": np.asarray(record.emission, np.float64),
            "shininess": np.float64(shininess)}
-    attributes = record.inputs if attributes is None else attributes
     for name in MATERIAL_ATTRIBUTES:
-        value = attributes.get(f"opengl:{name}")
+        value = record.opengl.get(f"opengl:{name}")
         if value is not None:
             out[name] = np.asarray(value, np.float64).reshape(out[name].shape)
     return out
 
 
-def _material_attributes(stage, path, time) -> dict | None:
-    """The `opengl:*` attributes of the material prim at `path`, from every place the module
-    docstring lists (`{"opengl:kd": value, ...}`); None when the stage has no such prim."""
-    from pxr import UsdShade
-
-    prim = _prim(stage, path)
-    if prim is None:
-        return None
-    material = UsdShade.Material(prim)
-    shader = material.ComputeSurfaceSource()[0] if material else UsdShade.Shader()
-    out = {}
-    for name in MATERIAL_ATTRIBUTES:
-        places = [f"inputs:opengl:{name}", f"opengl:{name}"]
-        inp = shader.GetInput(f"opengl:{name}") if shader else None
-        producers = [a for a in inp.GetValueProducingAttributes()
-                     if not UsdShade.Output.IsOutput(a)] if inp else []
-        for attr in producers + [prim.GetAttribute(n) for n in places]:
-            if attr and attr.HasAuthoredValue():
-                out[f"opengl:{name}"] = np.asarray(attr.Get(time), np.float64)
-                break
-    return out
-
-
-def gl_materials(scene: Scene, stage=None, *, half_vector: bool) -> GLMaterials:
-    """The OpenGL materials of `scene` (module docstring), custom attributes read from
-    `stage` (a `Usd.Stage`) where it has the material prims, else from the records."""
-    time = _time_code(scene)
-    rows = [material_coefficients(r, half_vector=half_vector,
-                                  attributes=_material_attributes(stage, r.name, time))
-            for r in scene.materials]
-
-    def col(name, shape):
+def _columns(rows, fields: dict[str, tuple]) -> dict:
+    """`{field: float32 (N, *shape)}` of the row dicts `rows` (zero rows: empty arrays)."""
+    def column(name, shape):
         if not rows:
             return jnp.zeros((0, *shape), jnp.float32)
-        return jnp.asarray(np.stack([r[name] for r in rows]), jnp.float32)
+        return jnp.asarray(np.stack([np.asarray(r[name]).reshape(shape) for r in rows]),
+                           jnp.float32)
 
-    return GLMaterials(col("ka", (3,)), col("kd", (3,)), col("ks", (3,)), col("emission", (3,)),
-                       col("shininess", ()))
+    return {name: column(name, shape) for name, shape in fields.items()}
+
+
+def gl_materials(scene: Scene, *, half_vector: bool) -> GLMaterials:
+    """The OpenGL materials of `scene` (module docstring)."""
+    rows = [material_coefficients(r, half_vector=half_vector) for r in scene.materials]
+    return GLMaterials(**_columns(rows, {"ka": (3,), "kd": (3,), "ks": (3,), "emission": (3,),
+                                         "shininess": ()}))
 
 
 def gl_textures(scene: Scene, *, half_vector: bool) -> GLTextures | None:
@@ -199,7 +166,7 @@ def gl_textures(scene: Scene, *, half_vector: bool) -> GLTextures | None:
         _, ks, n = _coefficients(lobes, half_vector)
         coat_ks.append(ks)
         coat_n.append(n)
-        fixed.append([f"opengl:{name}" in record.inputs for name in ("ka", "kd", "ks",
+        fixed.append([f"opengl:{name}" in record.opengl for name in ("ka", "kd", "ks",
                                                                       "shininess")])
     return GLTextures(TextureSet.build(scene.textures, scene.materials),
                       jnp.asarray(np.reshape(coat_ks, (-1, 3)), jnp.float32),
@@ -236,9 +203,8 @@ def _shaped(table, i, axis, planar):
 
 
 def _rows(scene: Scene):
-    """`(kind, light prim path or None, light dict)` for every OpenGL light of the scene."""
+    """The light dict of every OpenGL light of the scene, before its custom attributes."""
     lights = scene.lights
-    names = scene.light_names
     for kind in ("point", "sphere", "rect", "disk", "cylinder"):
         t = getattr(lights, kind)
         for i in range(lights.count(kind)):
@@ -261,93 +227,39 @@ def _rows(scene: Scene):
                 ld = np.asarray(t.intensity[i]) / math.pi
                 position = t.position[i]
             direction, exponent, cutoff = _shaped(t, i, axis, kind in ("rect", "disk"))
-            yield kind, names[kind][i], _light(position, 1.0, ld, direction, exponent, cutoff,
-                                               mult)
+            yield kind, i, _light(position, 1.0, ld, direction, exponent, cutoff, mult)
     t = lights.distant
     for i in range(lights.count("distant")):
         mult = (float(t.diffuse[i]), float(t.specular[i]))
-        yield "distant", names["distant"][i], _light(
+        yield "distant", i, _light(
             t.direction[i], 0.0, np.asarray(t.irradiance[i]) / math.pi, multipliers=mult)
     t = lights.mesh
     corners = np.asarray(scene.geometry.vertices)[np.asarray(t.triangle)]
     for i in range(lights.count("mesh")):
         ld = np.asarray(t.radiance[i]) * float(t.area[i]) / math.pi
         cutoff = _NO_SPOT if bool(t.two_sided[i]) else math.pi / 2
-        yield "mesh", None, _light(corners[i].mean(axis=0), 1.0, ld, t.normal[i], 1.0, cutoff)
+        yield "mesh", i, _light(corners[i].mean(axis=0), 1.0, ld, t.normal[i], 1.0, cutoff)
 
 
-def _prim(stage, path):
-    """The prim at `path` of `stage`, or None (no stage, not an absolute prim path, such as a
-    fallback material's name, or no such prim)."""
-    from pxr import Tf
-
-    if stage is None or not path.startswith("/"):
-        return None
-    try:
-        prim = stage.GetPrimAtPath(path)
-    except Tf.ErrorException:
-        return None
-    return prim if prim else None
+def gl_scene(scene: Scene, *, half_vector: bool, ambient=None) -> tuple[GLMaterials, GLLights]:
+    """`(gl_materials, gl_lights)` of `scene`."""
+    return gl_materials(scene, half_vector=half_vector), gl_lights(scene, ambient=ambient)
 
 
-def _time_code(scene: Scene):
-    from pxr import Usd
-
-    return (Usd.TimeCode.EarliestTime() if scene.info.time is None
-            else Usd.TimeCode(scene.info.time))
-
-
-def _light_overrides(stage, path, time):
-    """The `opengl:*` custom attributes of a light prim, in `_light`'s keys."""
-    prim = _prim(stage, path)
-    out = {}
-    if prim is None:
-        return out
-    keys = {"ambient": "ambient", "diffuse": "diffuse", "specular": "specular",
-            "attenuation": "attenuation", "spotExponent": "spot_exponent",
-            "spotCutoff": "spot_cutoff"}
-    for name in LIGHT_ATTRIBUTES:
-        attr = prim.GetAttribute(f"opengl:{name}")
-        if attr and attr.HasAuthoredValue():
-            value = np.asarray(attr.Get(time), np.float64)
-            out[keys[name]] = np.radians(value) if name == "spotCutoff" else value
-    return out
-
-
-def scene_stage(scene: Scene, stage=None):
-    """`stage`, or else the scene's file reopened, or None when there is none (an in-memory
-    stage): where the custom attributes are read."""
-    from pxr import Usd
-
-    if stage is None and scene.info.path and os.path.isfile(scene.info.path):
-        stage = Usd.Stage.Open(scene.info.path)
-    return stage
-
-
-def gl_scene(scene: Scene, stage=None, *, half_vector: bool,
-             ambient=None) -> tuple[GLMaterials, GLLights]:
-    """`(gl_materials, gl_lights)` of `scene`, with the stage (`scene_stage`) opened once."""
-    stage = scene_stage(scene, stage)
-    return (gl_materials(scene, stage, half_vector=half_vector),
-            gl_lights(scene, stage, ambient=ambient))
-
-
-def gl_lights(scene: Scene, stage=None, *, ambient=None) -> GLLights:
-    """The OpenGL lights of `scene` (module docstring).
+def gl_lights(scene: Scene, *, ambient=None) -> GLLights:
+    """The OpenGL lights of `scene` (module docstring), each with its custom attributes
+    (`Scene.light_opengl`) applied.
 
     **Arguments:**
 
     - `scene`: the loaded scene.
-    - `stage`: the `Usd.Stage` to read light attributes from; default: the scene's file
-      reopened (`scene_stage`; no overrides when there is none).
     - `ambient`: the global ambient `(3,)`; default: the dome light's mean radiance, else 0.
     """
-    stage = scene_stage(scene, stage)
-    time = _time_code(scene)
     rows = []
-    for _, path, light in _rows(scene):
-        if path is not None and path != scene.info.default_light:
-            light.update(_light_overrides(stage, path, time))
+    for kind, index, light in _rows(scene):
+        overrides = scene.light_opengl.get(kind, ())
+        if index < len(overrides):
+            light.update(overrides[index])
         rows.append(light)
     if ambient is None:
         dome = scene.lights.dome
@@ -355,22 +267,8 @@ def gl_lights(scene: Scene, stage=None, *, ambient=None) -> GLLights:
         if scene.lights.count("dome"):
             texture = np.asarray(dome.texture, np.float64).reshape(-1, 3).mean(axis=0)
             ambient = np.asarray(dome.radiance[0], np.float64) * texture
-
-    def col(name, shape):
-        if not rows:
-            return jnp.zeros((0, *shape), jnp.float32)
-        return jnp.asarray(np.stack([np.asarray(r[name]).reshape(shape) for r in rows]),
-                           jnp.float32)
-
-    return GLLights(
-        position=col("position", (4,)),
-        ambient=col("ambient", (3,)),
-        diffuse=col("diffuse", (3,)),
-        specular=col("specular", (3,)),
-        attenuation=col("attenuation", (3,)),
-        spot_direction=col("spot_direction", (3,)),
-        spot_exponent=col("spot_exponent", ()),
-        spot_cutoff=col("spot_cutoff", ()),
-        global_ambient=jnp.asarray(np.broadcast_to(ambient, 3), jnp.float32),
-    )
-
+    columns = _columns(rows, {"position": (4,), "ambient": (3,), "diffuse": (3,),
+                              "specular": (3,), "attenuation": (3,), "spot_direction": (3,),
+                              "spot_exponent": (), "spot_cutoff": ()})
+    return GLLights(**columns,
+                    global_ambient=jnp.asarray(np.broadcast_to(ambient, 3), jnp.float32))

@@ -99,7 +99,7 @@ class MaterialComparison:
     notes: list[str]
 
 
-def compare_fits(fit: ImageFit, target: Target, *, cache_dir, tree=None, stage=None,
+def compare_fits(fit: ImageFit, target: Target, *, cache_dir, tree=None,
                  progress: Callable[[str], None] | None = None,
                  runner: Runner | None = None) -> list[MaterialComparison]:
     """The side-by-side comparison of every fitted material (module docstring); the
@@ -147,7 +147,7 @@ def compare_fits(fit: ImageFit, target: Target, *, cache_dir, tree=None, stage=N
             checks.append((row, label, with_unknowns(scene, unknowns, models)))
         rows.append(row)
     found = check_renders([c[2] for c in checks], target, fit.weight, fit.options,
-                          chunk_samples=fit.chunk_samples, tree=tree, stage=stage,
+                          chunk_samples=fit.chunk_samples, tree=tree,
                           runner=runner,
                           labels=[f"image error of the {label} of {row.material}"
                                   for row, label, _ in checks])

@@ -342,9 +342,11 @@ class Bands(NamedTuple):
 @dataclasses.dataclass(frozen=True, eq=False)
 class ImageObjective:
     """Pixel residuals of a scene's render against a target, in the unknowns (module
-    docstring). Built by `ImageObjective.build`; `residuals(dyn, y, band)` is the function
-    `fitting.lm.least_squares` minimises, with `dyn` the integrator's arrays (an
-    argument, so that one compiled solve serves every scene of the same structure)."""
+    docstring). Built by `ImageObjective.build`; `residuals(dyn, y, proposal, band)` is the
+    function `fitting.lm.least_squares` minimises over `y`, with `dyn` the integrator's
+    arrays (an argument, so that one compiled solve serves every scene of the same
+    structure) and `proposal` the point whose models the BRDF sampling draws from, held
+    fixed within a solve."""
 
     unknowns: Unknowns
     scene: Scene
@@ -362,7 +364,7 @@ class ImageObjective:
 
     @classmethod
     def build(cls, scene: Scene, unknowns: Unknowns, target, weight, *, options: RenderOptions,
-              loss: str, y0, tree=None, stage=None) -> ImageObjective:
+              loss: str, y0, tree=None) -> ImageObjective:
         """The objective of `scene` against `target (H, W, 3)` with pixel weights
         `weight (H, W)`, rendered as `options` say (mode, spp, seed, `chunk_samples`: the
         budget of camera samples per band and pass, shared by the `P + 1` forward-mode
@@ -377,7 +379,7 @@ class ImageObjective:
         start = dataclasses.replace(start, layout=layout)
         if tree is None:
             tree = trace.build(start.geometry)
-        integrator = MODES[options.mode](start, options, tree, stage)
+        integrator = MODES[options.mode](start, options, tree)
         dyn, static = eqx.partition(integrator, eqx.is_array)
         _, group_of, slot_of = layout.stack([r.model for r in start.materials])
         slots = tuple((int(group_of[r]), int(slot_of[r])) for r in unknowns.rows)

@@ -41,6 +41,7 @@ from __future__ import annotations
 import dataclasses
 import time
 from collections.abc import Callable, Mapping, Sequence
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -53,7 +54,6 @@ from fitting.result import FitResult
 from fitting.termination import Termination
 from renderer import trace
 from renderer.compare.paired import render_options
-from renderer.statistics.errors import RelativeError, relative_error_to
 from renderer.inverse.problem import (
     IMAGE_LOSSES,
     ImageObjective,
@@ -64,6 +64,7 @@ from renderer.inverse.problem import (
 from renderer.inverse.targets import Target
 from renderer.rendering import CHUNK_SAMPLES, render
 from renderer.scene import Scene
+from renderer.statistics.errors import RelativeError, relative_error_to
 
 FIT_MODES = ("direct", "direct+shadows", "path")
 INITIAL_DAMPING = 1.0
@@ -139,7 +140,7 @@ class CheckRender:
     losses: dict[str, float]
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class ImageFit:
     """What `fit_image` found (module docstring).
 
@@ -149,8 +150,9 @@ class ImageFit:
     - `image`: the fitted scene rendered with the solve's random numbers; `weight (H, W)`:
       the pixel weights the fit used (mask and valid target pixels).
     - `losses`: the image losses of `image`; `check`: the `CheckRender` at fresh seeds.
-    - `steps`, `status`, `compile_s`, `run_s`: the solve; `trajectory`: `(seconds, y, Σr²)`
-      of each accepted point; `unknowns`, `options`: what was fitted, and how.
+    - `steps`, `termination`, `compile_s`, `run_s`: the solve (`status` is the
+      termination's name); `trajectory`: `(seconds, y, Σr²)` of each accepted point;
+      `unknowns`, `options`: what was fitted, and how.
     - `chunk_samples`: the camera samples per chunk of the fit's renders (`render` with it
       cuts the image as the solve did, and reuses one compiled kernel).
     """
@@ -163,13 +165,46 @@ class ImageFit:
     losses: dict[str, float]
     check: CheckRender
     steps: int
-    status: str
+    termination: Termination
     compile_s: float
     run_s: float
     trajectory: list[tuple[float, np.ndarray, float]]
     unknowns: Unknowns
     options: ImageFitOptions
     chunk_samples: int
+
+    @property
+    def status(self) -> str:
+        """The termination's name (`fitting.termination.Termination`), as `FitResult.status`."""
+        return self.termination.name
+
+
+class SolveOutput(NamedTuple):
+    """What the compiled solve program returns (a pytree of arrays): the unconstrained
+    point `y`, its `natural` parameters (clipped to their domains), the solver's `steps` and
+    termination `code`, the final `cost` `Σ r²`, the one-sigma `sigma` of each natural
+    parameter and the rank of the joint Jacobian."""
+
+    y: jax.Array
+    natural: jax.Array
+    steps: jax.Array
+    code: jax.Array
+    cost: jax.Array
+    sigma: jax.Array
+    rank: jax.Array
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class _JointSolve:
+    """What every material's `FitResult` of one joint solve shares."""
+
+    steps: int
+    termination: Termination
+    compile_s: float
+    run_s: float
+    rank: int
+    unknowns: int
+    materials: int
 
 
 class _Evaluations:
@@ -211,8 +246,7 @@ def _band_evaluated(index, y, cost):
 
 
 def _make_solve(problem: ImageObjective, max_steps: int):
-    """The solve program `(dyn, y0, bands) -> (y, natural, steps, code, cost, sigma, rank)`
-    (the proposal is `y0`)."""
+    """The solve program `(dyn, y0, bands) -> SolveOutput` (the proposal is `y0`)."""
     unknowns = problem.unknowns
 
     def run(dyn, y0, bands):
@@ -225,12 +259,13 @@ def _make_solve(problem: ImageObjective, max_steps: int):
         y, steps, code, normal = least_squares(fn, solver, y0, bands)
         _, slope = jax.jvp(unknowns.natural, (y,), (jnp.ones_like(y),))  # a diagonal map
         sigma, rank = uncertainty(normal, 3.0 * jnp.sum(bands.weight > 0), slope)
-        return y, unknowns.clipped_natural(y), steps, code, normal.cost, sigma, rank
+        return SolveOutput(y=y, natural=unknowns.clipped_natural(y), steps=steps, code=code,
+                           cost=normal.cost, sigma=sigma, rank=rank)
 
     return jax.jit(run)
 
 
-_SOLVES = AotCache("render")  # the image solves, by problem signature and step limit
+_SOLVES = AotCache("image solve")  # by problem signature and step limit
 
 
 def _compiled_solve(problem: ImageObjective, max_steps: int, y0):
@@ -241,10 +276,9 @@ def _compiled_solve(problem: ImageObjective, max_steps: int, y0):
 
 
 def check_renders(scenes: Sequence[Scene], target: Target, weight, options: ImageFitOptions,
-                  *, chunk_samples: int, tree=None, stage=None, runner: Runner | None = None,
+                  *, chunk_samples: int, tree=None, runner: Runner | None = None,
                   labels: Sequence[str] = ()) -> list[CheckRender | str]:
-    """The check (`check_render`) of each of `scenes` (one geometry: `tree` and `stage`
-    serve all), every batch of every scene a unit of work of `runner` (default: this
+    """The check (`check_render`) of each of `scenes` (one geometry: `tree` serves all), every batch of every scene a unit of work of `runner` (default: this
     process), run together. A scene whose batches fail gives their errors (a string,
     named by its `labels` entry) in its place."""
     from renderer.compare import units
@@ -256,7 +290,7 @@ def check_renders(scenes: Sequence[Scene], target: Target, weight, options: Imag
         if id(scene.geometry) not in geometries:
             geometries[id(scene.geometry)] = units.geometry_key(scene)
             if tree is not None:
-                units.remember(geometries[id(scene.geometry)], tree, stage, scene.info.path)
+                units.remember(geometries[id(scene.geometry)], tree)
         geometry = geometries[id(scene.geometry)]
         shared = units.scene_input(scene, geometry=geometry)
         name = labels[k] if k < len(labels) else f"check {k}"
@@ -277,13 +311,12 @@ def check_renders(scenes: Sequence[Scene], target: Target, weight, options: Imag
 
 
 def check_render(scene: Scene, target: Target, weight, options: ImageFitOptions, *,
-                 chunk_samples: int, tree=None, stage=None,
-                 runner: Runner | None = None) -> CheckRender:
+                 chunk_samples: int, tree=None, runner: Runner | None = None) -> CheckRender:
     """Render `scene` at the fit's fresh seeds (module docstring) and score it against
     `target` inside the pixels of positive `weight`; the batches are units of work of
     `runner` (default: this process). `RuntimeError` when one fails."""
     (check,) = check_renders([scene], target, weight, options, chunk_samples=chunk_samples,
-                             tree=tree, stage=stage, runner=runner, labels=["check render"])
+                             tree=tree, runner=runner, labels=["check render"])
     if isinstance(check, str):
         raise RuntimeError(check)
     return check
@@ -308,7 +341,6 @@ def fit_image(
     options: ImageFitOptions = ImageFitOptions(),
     init: Mapping[str, Mapping] | None = None,
     tree=None,
-    stage=None,
     progress: Callable[[], None] | None = None,
     runner: Runner | None = None,
 ) -> ImageFit:
@@ -326,7 +358,7 @@ def fit_image(
       pixels the target marks invalid (clipped) are left out as well.
     - `options`: `ImageFitOptions`; `init`: starting values per material (natural
       parameters by name; default the models' defaults).
-    - `tree`, `stage`: the scene's ray structure and `Usd.Stage`, to reuse.
+    - `tree`: the scene's ray structure, to reuse.
     - `progress`: called once per evaluation of the objective.
     - `runner`: where the check's render batches run (`common.units.Runner`; default: this
       process). The solve itself is one joint program and runs here.
@@ -352,7 +384,7 @@ def fit_image(
     render_opts = options.render(target.width, target.height, spp=options.spp,
                                  seed=options.seed, chunk_samples=options.chunk_samples)
     problem = ImageObjective.build(scene, unknowns, target.image, weight, options=render_opts,
-                                   loss=options.loss, y0=y0, tree=tree, stage=stage)
+                                   loss=options.loss, y0=y0, tree=tree)
     solve, compile_s = _compiled_solve(problem, options.max_steps, y0)
     log = _Evaluations(len(problem.bands.index), progress)
     _ACTIVE.append(log)
@@ -361,70 +393,73 @@ def fit_image(
         start = time.perf_counter()
         for round_index in range(options.rounds):
             log.new_round()
-            out = jax.tree.map(np.asarray, solve(problem.dyn, y, problem.bands))
-            steps += int(out[2])
-            moved = np.abs(out[1] - np.asarray(unknowns.clipped_natural(jnp.asarray(y))))
-            y = out[0]
+            out = SolveOutput(*map(np.asarray, solve(problem.dyn, y, problem.bands)))
+            steps += int(out.steps)
+            moved = np.abs(out.natural - np.asarray(unknowns.clipped_natural(jnp.asarray(y))))
+            y = out.y
             stuck = unknowns.saturated(y)
             if round_index + 1 < options.rounds and stuck.any():
                 y = np.where(stuck, y0, y)  # back to the start, as the sample fits rescue them
-            elif not np.any(moved > out[5]):  # every parameter within its uncertainty
+            elif not np.any(moved > out.sigma):  # every parameter within its uncertainty
                 break
         run_s = time.perf_counter() - start
     finally:
         _ACTIVE.remove(log)
-    y, natural, _, code, _cost, sigma, rank = out
     # the chunk budget of one band and pass, so that `render` cuts the image as the solve did
     budget = problem.rows * problem.width * problem.samples
-    status = Termination(int(code)).name
+    joint = _JointSolve(steps=steps, termination=Termination(int(out.code)),
+                        compile_s=compile_s, run_s=run_s, rank=int(out.rank),
+                        unknowns=unknowns.size, materials=len(unknowns.names))
     blocks = unknowns.blocks()
-    results = {}
-    for name, param, block in zip(unknowns.names, unknowns.params, blocks, strict=False):
-        results[name] = _result(name, param, y[block], natural[block], sigma[block],
-                                int(rank), unknowns.size, steps, status, code,
-                                compile_s, run_s, weight, target, options.loss,
-                                len(unknowns.names))
-    scales = natural[blocks[-1]]
+    results = {name: _result(name, param, out, block, joint=joint, weight=weight,
+                             target=target, loss=options.loss)
+               for name, param, block in zip(unknowns.names, unknowns.params, blocks,
+                                             strict=False)}
+    scales = out.natural[blocks[-1]]
     fitted = with_unknowns(scene, unknowns, [r.brdf() for r in results.values()], scales)
     image = render(fitted, options.render(target.width, target.height, spp=options.spp,
                                           seed=options.seed, chunk_samples=budget),
-                   stage=stage, tree=tree).image
+                   tree=tree).image
     losses = image_losses(image, target.image, weight)
     for result in results.values():
         result.losses = dict(losses)
     check = check_render(fitted, target, weight, options, chunk_samples=budget, tree=tree,
-                         stage=stage, runner=runner)
+                         runner=runner)
     lights_out = {light.path: {"scale": float(s), "uncertainty": float(u)} for light, s, u in
-                  zip(unknowns.lights, scales, sigma[blocks[-1]], strict=True)}
-    return ImageFit(results, lights_out, fitted, image, weight, losses, check, int(steps),
-                    status, compile_s, run_s, log.accepted, unknowns, options, budget)
+                  zip(unknowns.lights, scales, out.sigma[blocks[-1]], strict=True)}
+    return ImageFit(results=results, lights=lights_out, scene=fitted, image=image,
+                    weight=weight, losses=losses, check=check, steps=steps,
+                    termination=joint.termination, compile_s=compile_s, run_s=run_s,
+                    trajectory=log.accepted, unknowns=unknowns, options=options,
+                    chunk_samples=budget)
 
 
-def _result(name, param, y, natural, sigma, rank, size, steps, status, code, compile_s,
-            run_s, weight, target: Target, loss, materials: int) -> FitResult:
-    """The `FitResult` of one material's block of the joint solve."""
+def _result(name: str, param, out: SolveOutput, block, *, joint: _JointSolve, weight,
+            target: Target, loss: str) -> FitResult:
+    """The `FitResult` of one material's `block` of the joint solve's output `out`."""
+    sigma = out.sigma[block]
     flags = []
     undetermined = [label for label, s in zip(param.names(), sigma, strict=True)
                     if not np.isfinite(s)]
     if undetermined:
         flags.append(f"underdetermined: the image does not determine {', '.join(undetermined)}"
-                     f" (joint Jacobian rank {rank} < {size} unknowns)")
+                     f" (joint Jacobian rank {joint.rank} < {joint.unknowns} unknowns)")
     return FitResult(
         model=param.spec.name,
-        params={k: v.tolist() for k, v in param.split(natural).items()},
+        params={k: v.tolist() for k, v in param.split(out.natural[block]).items()},
         losses={},
         loss=loss,
         solver="lm",
-        iterations=steps,
-        status=status,
-        converged=Termination(int(code)).converged,
-        time_compile=compile_s,
-        time_run=run_s / materials,
-        on_bound=param.on_bound(y),
+        iterations=joint.steps,
+        status=joint.termination.name,
+        converged=joint.termination.converged,
+        time_compile=joint.compile_s,
+        time_run=joint.run_s / joint.materials,
+        on_bound=param.on_bound(out.y[block]),
         uncertainty={k: v.tolist() for k, v in param.split(sigma).items()},
         flags=flags,
         num_samples=int(np.count_nonzero(np.asarray(weight) > 0)),
         starts=1,
-        batch_size=materials,
+        batch_size=joint.materials,
         source=f"{target.source}: {name}",
     )

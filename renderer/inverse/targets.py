@@ -38,8 +38,8 @@ import numpy as np
 from PIL import Image
 
 from common.exr import read_exr
-from renderer import trace
 from common.image import srgb_decode
+from renderer import trace
 from renderer.inverse.problem import find_material
 from renderer.scene import Camera, Scene
 from renderer.trace.camera import generate_rays

@@ -53,7 +53,7 @@ MITSUBA_TARGET = "mitsuba"
 DEFAULT_WIDTH = 128
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class FitImageReport:
     """What `fit_image_file` did: the `ImageFit`, the files written and the lines to print."""
 
@@ -148,7 +148,7 @@ def fit_image_file(
     lines.append(f"check at fresh seeds ({fit.check.batches} × {fit.check.spp} spp): relative "
                  f"RMS error {error.value:.4f} [{error.lower:.4f}, {error.upper:.4f}]")
     lines.append("wrote " + ", ".join(str(f) for f in files))
-    return FitImageReport(fit, tuple(files), tuple(lines))
+    return FitImageReport(fit=fit, files=tuple(files), lines=tuple(lines))
 
 
 def _write_report(fit: ImageFit, target, scene, directory: Path, *, gonio: bool, tree,

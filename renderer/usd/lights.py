@@ -66,6 +66,7 @@ from renderer.scene import (
     SphereLights,
 )
 from renderer.usd.blackbody import blackbody_rgb
+from renderer.usd.opengl import light_overrides
 from renderer.usd.util import WarningLog, get_input, transform_normals, world_matrix
 
 TYPES = (
@@ -200,7 +201,7 @@ class LightCollector:
             value = np.asarray(row[field], np.float64)
             finite = np.all(np.isfinite(value.astype(np.float32)))
         if finite and np.all(value >= 0):
-            self.rows[kind].append(row)
+            self.rows[kind].append(dict(row, opengl=light_overrides(prim, self.time)))
             return
         reason = "not finite in float32" if not finite else "negative"
         self.log.add(f"light emission is {reason} ({common.inputs} give {field} "
@@ -410,6 +411,11 @@ class LightCollector:
     # -- tables ----------------------------------------------------------------------------
     def names(self) -> dict[str, tuple[str, ...]]:
         return {kind: tuple(r["path"] for r in rows) for kind, rows in self.rows.items()}
+
+    def opengl(self) -> dict[str, tuple[dict, ...]]:
+        """Per light type, the OpenGL overrides of each row (`renderer.usd.opengl`; none for
+        the default light)."""
+        return {kind: tuple(r.get("opengl", {}) for r in rows) for kind, rows in self.rows.items()}
 
     def tables(self, mesh: MeshLights) -> Lights:
         """The `Lights` of everything added, with the emissive-triangle table `mesh`."""

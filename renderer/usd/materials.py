@@ -66,6 +66,7 @@ from common.colour import as_rgb
 from fitting.usd_export import input_to_param, param_to_input
 from renderer.scene import MaterialRecord
 from renderer.textures import NUM_SLOTS, SLOTS, TEXTURABLE, MaterialTextures
+from renderer.usd.opengl import material_overrides
 from renderer.usd.textures import OUTPUT_CHANNELS, TextureReader
 from renderer.usd.util import WarningLog
 
@@ -200,6 +201,7 @@ class MaterialCollector:
                 mitsuba=mitsuba,
                 inputs=inputs,
                 textures=textures,
+                opengl=material_overrides(material.GetPrim(), self.time),
             )
         )
 

@@ -423,6 +423,7 @@ class _Loader:
             materials=tuple(self.materials.records),
             prim_names=prim_names,
             light_names=light_names,
+            light_opengl=self.lights.opengl(),
             textures=self.materials.textures.result(),
             info=StageInfo(
                 path=str(Path(name)) if name else "",

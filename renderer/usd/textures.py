@@ -23,8 +23,8 @@ import tempfile
 import numpy as np
 from pxr import Ar, Sdf, UsdShade
 
-from renderer.textures.images import TextureFileError, read_texture
 from renderer.textures import WRAPS, SceneTextures, TextureNode
+from renderer.textures.images import TextureFileError, read_texture
 
 OUTPUT_CHANNELS = {"r": (0,), "g": (1,), "b": (2,), "a": (3,), "rgb": (0, 1, 2)}
 """The channels of each `UsdUVTexture` output."""
