@@ -140,6 +140,23 @@ class _Found(NamedTuple):
     albedo: jax.Array
 
 
+def _continued(s: _State, surf: Surface, wi, pdf, throughput, active) -> _State:
+    """The state of the paths leaving `surf` along the world direction `wi`, sampled with
+    density `pdf`, carrying `throughput`; `active` says which go on."""
+    return _State(
+        origin=surf.spawn(wi),
+        direction=wi,
+        tmin=jnp.zeros_like(s.tmin),
+        tmax=jnp.full_like(s.tmax, jnp.inf),
+        throughput=throughput,
+        active=active,
+        prev_p=surf.p,
+        prev_pdf=pdf,
+        prev_ns=surf.ns,
+        depth=s.depth + 1,
+    )
+
+
 def _only(lights: LightSet, kind: str) -> LightSet:
     """`lights` restricted to the light type `kind` (for one type's environment radiance)."""
     return dataclasses.replace(lights, kinds=(kind,))
@@ -225,14 +242,9 @@ class PathIntegrator(AbstractIntegrator):
         (common random numbers). Its stages are named scopes
         (`intersect`, `surface`, `emission`, `nee`, `bsdf`, `roulette`), so that a profile of
         the compiled loop (`jax.profiler`) attributes each kernel to its stage."""
-        n = s.active.shape[0]
-        kinds = len(self.lights.kinds)
-        # BRDF sample (2), roulette (1), then three per light type for next-event estimation
-        u = rng.vertex_uniform(key, sample, s.depth, 3 + 3 * kinds, s.origin.dtype)
-        u_light = u[:, 3:].reshape(n, kinds, 3).transpose(1, 0, 2)
+        u, u_light = self._vertex_randoms(key, sample, s)
         with jax.named_scope("intersect"):
-            tmax = jnp.where(s.active, s.tmax, 0.0)
-            hit = trace.intersect(self.tree, s.origin, s.direction, tmin=s.tmin, tmax=tmax)
+            hit = self._intersect(s)
         with jax.named_scope("surface"):
             surf = self.materials.shade(surface_at(self.geometry, hit, s.origin, s.direction))
         with jax.named_scope("emission"):
@@ -247,9 +259,7 @@ class PathIntegrator(AbstractIntegrator):
                                          mis=True)
                 radiance = radiance + s.throughput * direct
         with jax.named_scope("bsdf"):
-            wo_local = surf.to_local(surf.wo)
-            wi_local, pdf, weight = self.materials.sample(surf, wo_local, u[:, :2])
-            wi = surf.to_world(wi_local)
+            wi, pdf, weight = self._sample_bsdf(surf, u)
             throughput = s.throughput * weight
         with jax.named_scope("roulette"):
             peak = jnp.max(throughput, axis=-1)
@@ -260,19 +270,26 @@ class PathIntegrator(AbstractIntegrator):
             active = active & (~roulette | survive)
             scale = jnp.where(roulette & (q > 0), 1.0 / jnp.where(q > 0, q, 1.0), 1.0)
             throughput = throughput * scale[:, None]
-        state = _State(
-            origin=surf.spawn(wi),
-            direction=wi,
-            tmin=jnp.zeros_like(s.tmin),
-            tmax=jnp.full_like(s.tmax, jnp.inf),
-            throughput=throughput,
-            active=active,
-            prev_p=surf.p,
-            prev_pdf=pdf,
-            prev_ns=surf.ns,
-            depth=s.depth + 1,
-        )
+        state = _continued(s, surf, wi, pdf, throughput, active)
         return state, _Found(radiance, (s.depth == 0) & at_surface, surf.t, surf.ns, weight)
+
+    def _vertex_randoms(self, key, sample, s: _State):
+        """The random numbers of this vertex of each lane (`sample (L,)`: its camera sample):
+        `u (L, 3)` (BRDF sample, roulette) and `u_light (K, L, 3)` (one light sample per
+        light type), the same in every render with this key (common random numbers)."""
+        n, kinds = s.active.shape[0], len(self.lights.kinds)
+        u = rng.vertex_uniform(key, sample, s.depth, 3 + 3 * kinds, s.origin.dtype)
+        return u, u[:, 3:].reshape(n, kinds, 3).transpose(1, 0, 2)
+
+    def _intersect(self, s: _State):
+        """The closest hit of each active lane's ray (inactive lanes trace an empty one)."""
+        return trace.intersect(self.tree, s.origin, s.direction, tmin=s.tmin,
+                               tmax=jnp.where(s.active, s.tmax, 0.0))
+
+    def _sample_bsdf(self, surf: Surface, u):
+        """The BRDF-sampled world direction `wi`, its `pdf` and `weight = f cos θi / pdf`."""
+        wi_local, pdf, weight = self.materials.sample(surf, surf.to_local(surf.wo), u[:, :2])
+        return surf.to_world(wi_local), pdf, weight
 
     def _fresh(self, rays: Rays, index) -> _State:
         """New paths for the camera rays `index (L,)`."""
@@ -300,31 +317,23 @@ class PathIntegrator(AbstractIntegrator):
 
         **Returns:** `VertexPairs` of shape `(bounces, K·N)` (`K` light types, `N` rays).
         """
-        n = rays.origins.shape[0]
         kinds = len(self.lights.kinds)
-        ids = jnp.arange(n, dtype=jnp.int32)
+        ids = jnp.arange(rays.origins.shape[0], dtype=jnp.int32)
 
         def body(s: _State, _):
-            u = rng.vertex_uniform(key, ids, s.depth, 3 + 3 * kinds, s.origin.dtype)
-            u_light = u[:, 3:].reshape(n, kinds, 3).transpose(1, 0, 2)
-            hit = trace.intersect(self.tree, s.origin, s.direction, tmin=s.tmin,
-                                  tmax=jnp.where(s.active, s.tmax, 0.0))
-            surf = self.materials.shade(surface_at(self.geometry, hit, s.origin, s.direction))
+            u, u_light = self._vertex_randoms(key, ids, s)
+            surf = self.materials.shade(surface_at(self.geometry, self._intersect(s),
+                                                   s.origin, s.direction))
             at = s.active & surf.hit
             ls = light_samples(self.lights, surf._replace(hit=at), u_light)
             seen = unoccluded(self.lights, self.tree, ls)
             tiled = jnp.concatenate([s.throughput] * kinds)
             factor = tiled * ls.weight * jnp.maximum(ls.wi_local[:, 2], 0.0)[:, None]
             weight = jnp.where(seen, jnp.mean(factor, axis=-1), 0.0)
-            wo_local = surf.to_local(surf.wo)
-            wi, pdf, bsdf_weight = self.materials.sample(surf, wo_local, u[:, :2])
+            wi, pdf, bsdf_weight = self._sample_bsdf(surf, u)
             throughput = s.throughput * bsdf_weight
-            state = s._replace(
-                origin=surf.spawn(surf.to_world(wi)), direction=surf.to_world(wi),
-                tmin=jnp.zeros_like(s.tmin), tmax=jnp.full_like(s.tmax, jnp.inf),
-                throughput=throughput,
-                active=at & (pdf > 0) & (jnp.max(throughput, axis=-1) > 0),
-                depth=s.depth + 1)
+            active = at & (pdf > 0) & (jnp.max(throughput, axis=-1) > 0)
+            state = _continued(s, surf, wi, pdf, throughput, active)
             return state, VertexPairs(ls.every.material, ls.wi_local, ls.wo_local, weight,
                                       ls.every.hit)
 

@@ -265,7 +265,9 @@ def _make_solve(problem: ImageObjective, max_steps: int):
     return jax.jit(run)
 
 
-_SOLVES = AotCache("image solve")  # by problem signature and step limit
+# the image solves, by problem signature and step limit: render kernels, compiled with the
+# render kind's XLA options (`common.compiler_options`)
+_SOLVES = AotCache(kernel="render")
 
 
 def _compiled_solve(problem: ImageObjective, max_steps: int, y0):

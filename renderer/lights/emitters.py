@@ -21,17 +21,9 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float, Int
 
 from brdf import frame
+from renderer.lights import solid_angle as sa
 from renderer.lights.lightset import SHAPE_KINDS, LightSet
 from renderer.lights.shaping import shaped_radiance
-from renderer.lights.solid_angle import (
-    area_pdf_to_solid_angle,
-    cone_pdf,
-    cylinder_frame,
-    rect_view,
-    safe_div,
-    sphere_cone,
-    toward,
-)
 
 
 class EmitterHit(NamedTuple):
@@ -73,7 +65,7 @@ def _hit_quad(kind):
     def hit(lights, o, d, tmin, tmax):
         t = getattr(lights.tables, kind)
         denom = frame.dot(d[..., None, :], t.normal)
-        dist = safe_div(frame.dot(t.center - o[..., None, :], t.normal), denom)
+        dist = sa.safe_div(frame.dot(t.center - o[..., None, :], t.normal), denom)
         q = o[..., None, :] + dist[..., None] * d[..., None, :]
         rel = q - t.center
         dual = lights.quad_dual[kind]
@@ -98,10 +90,10 @@ def _hit_cylinder(lights, o, d, tmin, tmax):
     o_perp = oc - dot(oc, w)[..., None] * w
     d_perp = dn - dot(dn, w)[..., None] * w
     a = dot(d_perp, d_perp)
-    center_t = safe_div(-dot(o_perp, d_perp), a)
+    center_t = sa.safe_div(-dot(o_perp, d_perp), a)
     f = o_perp + center_t[..., None] * d_perp
     disc = t.radius**2 - dot(f, f)
-    half_width = frame.safe_sqrt(safe_div(disc, a))
+    half_width = frame.safe_sqrt(sa.safe_div(disc, a))
     _, ok_near, ok_far, near, far = _nearest_root(center_t, half_width, tmin, tmax)
     axial_near = jnp.abs(dot(oc, w) + near * dot(dn, w)) <= length
     axial_far = jnp.abs(dot(oc, w) + far * dot(dn, w)) <= length
@@ -122,7 +114,7 @@ def _shape_normal(lights, kind, row, point):
     if kind == "sphere":
         return frame.normalize(point - t.center[row])
     if kind == "cylinder":
-        w, _, _, _ = cylinder_frame(t, row)
+        w, _, _, _ = sa.cylinder_frame(t, row)
         rel = point - t.center[row]
         return frame.normalize(rel - frame.dot(rel, w)[..., None] * w)
     return jnp.broadcast_to(t.normal[row], point.shape)
@@ -185,14 +177,14 @@ def hit_pdf(lights: LightSet, hit: EmitterHit, p):
     for kind in lights.shape_kinds:
         t = getattr(lights.tables, kind)
         if kind == "sphere":
-            _, _, omc, outside = sphere_cone(t.center[hit.row], t.radius[hit.row], p)
-            pdf = jnp.where(outside, cone_pdf(omc), 0.0)
+            _, _, omc, outside = sa.sphere_cone(t.center[hit.row], t.radius[hit.row], p)
+            pdf = jnp.where(outside, sa.cone_pdf(omc), 0.0)
         else:
-            wi, dist = toward(p, hit.point)
-            pdf = area_pdf_to_solid_angle(1.0 / t.area[hit.row], dist,
+            wi, dist = sa.toward(p, hit.point)
+            pdf = sa.area_pdf_to_solid_angle(1.0 / t.area[hit.row], dist,
                                           frame.dot(hit.normal, wi))
             if kind == "rect":
-                view = rect_view(t, hit.row, p)
+                view = sa.rect_view(t, hit.row, p)
                 pdf = jnp.where(view.spherical, 1.0 / view.omega, pdf)
         pdf = pdf * lights.pmf[kind][hit.row]
         out = jnp.where(hit.kind == SHAPE_KINDS.index(kind), pdf, out)
@@ -205,6 +197,6 @@ def mesh_pdf(lights: LightSet, triangle, p, point):
     row = lights.mesh_row_of_triangle[triangle]
     safe = jnp.maximum(row, 0)
     t = lights.tables.mesh
-    wi, dist = toward(p, point)
-    pdf = area_pdf_to_solid_angle(1.0 / t.area[safe], dist, frame.dot(t.normal[safe], wi))
+    wi, dist = sa.toward(p, point)
+    pdf = sa.area_pdf_to_solid_angle(1.0 / t.area[safe], dist, frame.dot(t.normal[safe], wi))
     return jnp.where(row >= 0, pdf * lights.pmf["mesh"][safe], 0.0)
