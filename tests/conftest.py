@@ -1,10 +1,23 @@
-"""Shared test set-up: JAX's persistent compilation cache (so reruns skip compiles), and
-helpers for random directions in the local frame (normal = +z)."""
+"""Shared test set-up: JAX's persistent compilation cache (so reruns skip compiles), XLA's
+quick backend for the tests' kernels, and helpers for random directions in the local frame
+(normal = +z).
+
+**Quick compiles.** The tests' kernels are small (images of a few hundred pixels, a few
+thousand samples), so compiling them costs far more than running them. The tests compile
+with LLVM's optimisation off (`--xla_backend_optimization_level=0
+--xla_llvm_disable_expensive_passes=true`, appended to any `XLA_FLAGS` already set, before
+JAX starts its backend): a render kernel compiles in about 0.55× the time, and renders the
+same image to the bit (the Cornell box in `path` and `direct`, checked). The commands and
+the benchmarks keep XLA's default optimisation.
+"""
 
 from __future__ import annotations
 
 import os
 from pathlib import Path
+
+QUICK_XLA_FLAGS = "--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"
+os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {QUICK_XLA_FLAGS}".strip()
 
 import equinox as eqx
 import jax
