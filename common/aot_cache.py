@@ -21,6 +21,8 @@ from __future__ import annotations
 import time
 from collections.abc import Callable, Hashable
 
+import jax
+
 from common.compiler_options import CPU_COMPILER_OPTIONS, compiler_options
 
 
@@ -44,6 +46,15 @@ class AotCache:
         compiled = make().lower(*args).compile(compiler_options(self.kernel))
         self._compiled[key] = compiled
         return compiled, time.perf_counter() - start
+
+    @staticmethod
+    def signature(args) -> tuple:
+        """A key part naming what a compile of `args` (a pytree) depends on: its structure
+        (static fields included) and each array leaf's shape and dtype (other leaves as they
+        are)."""
+        leaves, treedef = jax.tree.flatten(args)
+        return treedef, tuple((x.shape, x.dtype) if hasattr(x, "shape") and hasattr(x, "dtype")
+                              else x for x in leaves)
 
     def clear(self) -> None:
         """Forget every compiled function (the next call of each key compiles again)."""

@@ -28,7 +28,8 @@ that finished are gathered as they finish, so a death costs no finished work.
 **Memory.** A limit set with `common.memory.limited` around `run` (the commands'
 `--max-memory`) applies to each unit on the workers too.
 
-**Progress** (`progress=True`): a tqdm bar of units finished, with the units `running` on the
+**Progress** (`progress=True`): a bar (`common.progress`: one line per run where the
+output is not a terminal) of units finished, with the units `running` on the
 cluster (those its workers are executing, as the scheduler sees them, polled twice a second)
 and those `failed`.
 """
@@ -41,9 +42,8 @@ import traceback
 from collections.abc import Callable, Sequence
 from typing import Any
 
-from tqdm.auto import tqdm
-
 from common import memory
+from common.progress import progress_bar
 
 RETRIES = 2
 """Further tries of a failing unit on a cluster, each on another worker."""
@@ -146,8 +146,8 @@ class Runner:
         """Run `units`; `on_result(unit, value)` as each one succeeds. Returns one `Outcome`
         per unit, in order. Units of one key run once (their outcomes are shared)."""
         unique = list({u.key: u for u in units}.values())
-        with tqdm(total=len(unique), desc=desc, unit="unit", disable=not self.progress or
-                  not unique, leave=False) as bar:
+        with progress_bar(total=len(unique), desc=desc, unit="units",
+                          enabled=self.progress and bool(unique), leave=False) as bar:
             if self.client is None:
                 found = self._here(unique, on_result, bar)
             else:

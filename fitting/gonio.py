@@ -34,13 +34,13 @@ import time
 from pathlib import Path
 
 import numpy as np
-from tqdm import tqdm
 
 from brdf.mitsuba.interop import eval_bsdf
 from brdf.mitsuba.runtime import mitsuba
 from common import memory
 from common.atomic import atomic_path
 from common.exr import write_exr
+from common.progress import progress_bar
 
 from . import formats, halfdiff, plans
 from .samples import Samples, now
@@ -132,15 +132,18 @@ def measure_image(
     directions, d_cos = light_directions(lights)
     images, parts = [], []
     dropped = {"silhouette": lights * rig.geometry.silhouette, "terminator": 0}
-    for k in tqdm(range(lights), desc="light directions", disable=not progress):
-        image = rig.render(directions[k], seed * lights + k)
-        pixels = lit_pixels(rig.geometry, directions[k])
-        radiance = image.reshape(-1, 3)[pixels.index].astype(np.float64)
-        value = radiance / (IRRADIANCE * pixels.cos_i)[:, None]
-        weight = 2.0 * np.pi * d_cos[k] * rig.geometry.solid_angle[pixels.index]
-        images.append(image)
-        parts.append((pixels.wi, pixels.wo, value, weight))
-        dropped["terminator"] += pixels.terminator
+    with progress_bar(total=lights, desc="light directions", unit="lights",
+                      enabled=progress) as bar:
+        for k in range(lights):
+            image = rig.render(directions[k], seed * lights + k)
+            pixels = lit_pixels(rig.geometry, directions[k])
+            radiance = image.reshape(-1, 3)[pixels.index].astype(np.float64)
+            value = radiance / (IRRADIANCE * pixels.cos_i)[:, None]
+            weight = 2.0 * np.pi * d_cos[k] * rig.geometry.solid_angle[pixels.index]
+            images.append(image)
+            parts.append((pixels.wi, pixels.wo, value, weight))
+            dropped["terminator"] += pixels.terminator
+            bar.update()
     wi, wo, value, weight = (np.concatenate(a) for a in zip(*parts, strict=True))
     plan = {
         "name": "sphere",

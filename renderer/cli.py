@@ -104,7 +104,7 @@ def render_command(
     output: Annotated[Path, Opt("-o", "--output", help="OpenEXR file to write")],
     mode: Annotated[str, Opt(help=f"one of {', '.join(MODE_NAMES)}")] = "direct",
     shading: Annotated[str, Opt(help="opengl mode: flat, gouraud or phong; radiosity mode: "
-                                     "gouraud, else flat")] = "phong",
+                                     "flat shows patches, else smooth (gouraud)")] = "phong",
     shadows: Annotated[bool, Opt(help="direct mode: trace shadow rays")] = False,
     max_depth: Annotated[int, Opt(help="path and radiosity modes: longest light path "
                                        "(-1 unbounded, 2 direct light)",
@@ -232,8 +232,7 @@ def compare_command(
         check_outputs({}, directories={"--output": output, "--cache": cache})
     except OutputPathError as exc:
         raise usage_error(exc, "--output") from None
-    from tqdm.auto import tqdm
-
+    from common.progress import progress_bar
     from renderer.compare import CompareOptions, compare_scenes
     from renderer.compare.material_fits import FitSettings
 
@@ -250,14 +249,10 @@ def compare_command(
     from common.cluster import cluster_client
 
     try:
-        with (tqdm(desc="compare", unit="step") as bar, memory.limited(max_memory),
+        with (progress_bar(desc="compare", unit="steps") as bar, memory.limited(max_memory),
               cluster_client(workers, cluster) as client):
-            def step(label):
-                bar.set_postfix_str(label[-60:])
-                bar.update()
-
             results = compare_scenes(scenes, options, output, cache_dir=cache,
-                                     progress=step, client=client, unit_progress=True)
+                                     progress=bar.step, client=client, unit_progress=True)
     except (OSError, RuntimeError) as exc:  # a cluster that cannot be reached or used
         _fail(exc)
     errors = [e for s in results["scenes"] for e in s.get("errors", [])]
@@ -326,9 +321,8 @@ def fit_image_command(
                       directories={"--report": report})
     except OutputPathError as exc:
         raise usage_error(exc, "--output / --usd / --report") from None
-    from tqdm.auto import tqdm
-
     from common.cluster import cluster_client
+    from common.progress import progress_bar
     from renderer.inverse.solve import ImageFitOptions
     from renderer.inverse.workflow import fit_image_file
 
@@ -339,7 +333,7 @@ def fit_image_command(
     except ValueError as exc:
         raise usage_error(exc, "the fit options") from None
     try:
-        with (tqdm(desc="fit-image", unit="evaluation", disable=not progress) as bar,
+        with (progress_bar(desc="fit-image", unit="evaluations", enabled=progress) as bar,
               cluster_client(workers, cluster) as client):
             done = fit_image_file(
                 scene, target, material, model, output, lights=light or (), options=options,

@@ -20,7 +20,7 @@ shape, so the kernel (camera rays, the mode's `li`, the per-pixel sums) compiles
 scene structure, image size and options; compiled kernels are kept for the process, and JAX's
 persistent cache keeps them across processes when enabled (`common.compilation_cache`). A band
 is rendered through a camera whose film window is that band of the full window (exactly the
-same rays). A `tqdm` bar counts chunks. The image is the mean of the samples (a box filter of
+same rays). A progress bar (`common.progress`) counts chunks. The image is the mean of the samples (a box filter of
 one pixel, as Mitsuba's `box` reconstruction filter). Chunks run pass by pass (every band of
 pass `k` before pass `k + 1`), so that after each pass the sums hold a complete image: a
 render interrupted (`KeyboardInterrupt`) after at least one pass returns the running mean of
@@ -50,10 +50,9 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from tqdm.auto import tqdm
-
 from common import memory
 from common.aot_cache import AotCache
+from common.progress import progress_bar
 from renderer import trace
 from renderer.integrators.base import AbstractIntegrator, Rays
 from renderer.integrators.direct import DirectIntegrator
@@ -61,7 +60,8 @@ from renderer.integrators.opengl import SHADINGS, VIEWERS, OpenGLIntegrator, cam
 from renderer.integrators.opengl_mapping import gl_scene, gl_textures
 from renderer.integrators.path import RR_DEPTH, PathIntegrator
 from renderer.integrators.radiosity import (
-    DEFAULT_SAMPLES,
+    DEFAULT_RAYS,
+    RAYS_PER_QUERY,
     RadiosityIntegrator,
     patch_count,
     solve_scene,
@@ -74,19 +74,22 @@ from .scene import Camera, Scene
 CHUNK_SAMPLES = 1 << 18
 PIXEL_BYTES = 256  # per pixel: float64 sums of image and AOVs (pass and total), float32 results
 CHUNK_SAMPLE_BYTES = 1024  # per camera sample of a chunk: rays, hits, the mode's state
-FORM_FACTOR_BYTES = 16  # radiosity, per pair of patches: float64 and float32 F, visibility masks
+FORM_FACTOR_BYTES = 4  # radiosity, per pair of patches: the float32 form factor kept
+FORM_FACTOR_RAY_BYTES = 96  # radiosity, per shadow ray of a batched form-factor query
 
 
 def render_bytes(scene: Scene, options: RenderOptions) -> float:
     """Estimated peak memory of `render` in bytes (the constants above): the image buffers,
-    one chunk's samples, and in mode `radiosity` the `P²` form factors of its patches
+    one chunk's samples, and in mode `radiosity` the `P²` form factors of its patches and
+    the rays of one batched form-factor query
     (`renderer.integrators.radiosity.patch_count`). `render` refuses, before allocating, an
     estimate over the limit of `common.memory`."""
     pixels = float(options.width) * options.height
     nbytes = pixels * PIXEL_BYTES + min(options.chunk_samples, pixels * options.spp) \
         * CHUNK_SAMPLE_BYTES
     if options.mode == "radiosity":
-        nbytes += float(patch_count(scene, options.patch_size)) ** 2 * FORM_FACTOR_BYTES
+        nbytes += (float(patch_count(scene, options.patch_size)) ** 2 * FORM_FACTOR_BYTES
+                   + RAYS_PER_QUERY * FORM_FACTOR_RAY_BYTES)
     return nbytes
 
 
@@ -107,16 +110,17 @@ class RenderOptions:
     - `width`, `height`: image size in pixels; `spp`: camera samples per pixel.
     - `seed`: PRNG seed (the image is a deterministic function of it).
     - `shadows`: shadow rays in mode `direct`.
-    - `shading`: `flat`, `gouraud` or `phong` (mode `opengl`); mode `radiosity`: `gouraud`
-      interpolates vertex values, anything else looks up patch values (`flat`).
+    - `shading`: `flat`, `gouraud` or `phong` (mode `opengl`); mode `radiosity`: `flat`
+      looks up patch values, anything else interpolates vertex values (`gouraud`).
     - `viewer`: `local` or `infinite` (mode `opengl`); `half_vector`: Blinn-Phong specular.
     - `ambient`: the OpenGL global ambient RGB (default: from the dome light, else 0).
     - `max_depth`: longest light path, Mitsuba's meaning (-1: unbounded; 2: direct light)
       in modes `path` and `radiosity` (which iterates `max_depth - 1` bounces).
     - `rr_depth`: depth from which Russian roulette may end paths (mode `path`).
     - `hide_emitters`: camera rays do not see emitters (mode `path`).
-    - `patch_size`: longest radiosity patch edge, metres (None: 1/16 of the scene's extent);
-      `form_factor_samples`: shadow rays per pair of patches (mode `radiosity`).
+    - `patch_size`: longest radiosity patch edge, metres (None: the subdivision within
+      `renderer.integrators.radiosity.DEFAULT_PATCH_BUDGET` patches);
+      `form_factor_samples`: shadow rays per receiving and shooting patch (mode `radiosity`).
     - `chunk_samples`: most camera samples per chunk (bounds memory).
     - `progress`: show a progress bar.
 
@@ -140,7 +144,7 @@ class RenderOptions:
     rr_depth: int = RR_DEPTH
     hide_emitters: bool = False
     patch_size: float | None = None
-    form_factor_samples: int = DEFAULT_SAMPLES
+    form_factor_samples: int = DEFAULT_RAYS
     chunk_samples: int = CHUNK_SAMPLES
     progress: bool = False
 
@@ -245,11 +249,12 @@ def _radiosity(scene: Scene, options: RenderOptions, tree) -> AbstractIntegrator
         scene = dataclasses.replace(scene, geometry=scene.geometry.flattened())
         tree = trace.build(scene.geometry)
     solution = solve_scene(
-        scene, tree, max_edge=options.patch_size, samples=options.form_factor_samples,
+        scene, tree, max_edge=options.patch_size, rays=options.form_factor_samples,
         bounces=None if options.max_depth < 0 else options.max_depth - 1, seed=options.seed,
         progress=options.progress)
-    shading = "gouraud" if options.shading == "gouraud" else "flat"
-    return RadiosityIntegrator.from_solution(scene, tree, solution, shading=shading)
+    return RadiosityIntegrator.from_solution(
+        scene, tree, solution.patches, solution.radiance, warnings=solution.warnings,
+        shading="flat" if options.shading == "flat" else "gouraud")
 
 
 MODES: dict[str, Callable] = {"opengl": _opengl, "direct": _direct, "path": _path,
@@ -326,9 +331,7 @@ def _compiled(integrator, camera, key, width, rows, spp):
     """The kernel compiled for this integrator structure and shape (kept per process), and
     the seconds its compilation took (0 when it was kept)."""
     dyn, static = eqx.partition(integrator, eqx.is_array)
-    leaves, treedef = jax.tree.flatten(integrator)
-    shapes = tuple((x.shape, x.dtype) if eqx.is_array(x) else x for x in leaves)
-    signature = (treedef, shapes, width, rows, spp)
+    signature = (AotCache.signature(integrator), width, rows, spp)
 
     def make():
         return jax.jit(lambda dy, cam, k: _kernel(static, dy, cam, k, width, rows, spp))
@@ -367,8 +370,8 @@ def render(scene: Scene, options: RenderOptions, *, tree=None) -> RenderResult:
     cameras = [band_camera(scene.camera, w, h, b * rows, rows) for b in range(bands)]
     nonfinite, compile_s, compiles, done = 0, 0.0, 0, 0
     start = time.perf_counter()
-    with tqdm(total=bands * passes, desc=options.mode, unit="chunk",
-              disable=not options.progress) as bar:
+    with progress_bar(total=bands * passes, desc=options.mode, unit="chunks",
+                      enabled=options.progress) as bar:
         try:
             for k in range(passes):
                 pass_sums = [np.zeros(shape) for shape in shapes]

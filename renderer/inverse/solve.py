@@ -33,7 +33,7 @@ made with: a fit that only matched its own random numbers loses there.
 **Trajectory.** Each evaluation reports its point and `Σ r²` to the host
 (`jax.debug.callback`); `ImageFit.trajectory` lists the accepted points (the start and
 every downhill step, as the solver accepts them) with their time since the run began, and
-`progress` (a callable, e.g. a tqdm bar's `update`) is called once per evaluation.
+`progress` (a callable, e.g. a `common.progress` bar's `update`) is called once per evaluation.
 """
 
 from __future__ import annotations

@@ -1,0 +1,203 @@
+"""Form factors from patch points to patches: the closed form of Lambert's contour integral
+times a visibility fraction from a few shadow rays, computed a batch of shooters at a time.
+
+The form factor from a point `x` with unit normal `n` to a planar polygon wholly in front of
+it is exact in closed form (Lambert; Baum, Rushmeier & Winget 1989):
+
+    F(x → j) = (1/2π) |Σ_k γ_k n · û_k|
+
+with `γ_k` the angle that edge `k` subtends at `x` and `û_k` the unit normal of the plane
+through `x` and that edge. A triangle partly behind `x`'s tangent plane is first clipped to
+the half-space in front of it (Sutherland-Hodgman), so the formula stays exact where patches
+meet at a corner. What is between them is not known in closed form: the visibility fraction
+`V` is the share of `rays` shadow rays from `x` to stratified points of `j` (one jittered
+point per cell of the `√rays × √rays` barycentric grid of `j`) that nothing blocks, so the
+noise of `F(x → j) V` comes from visibility alone, and only where something is in the way.
+
+**Receivers and shooters** (`FormFactorColumns`). The receiving point of patch `i` is its
+centroid, so `F[i, j] ≈ F(centroid_i → j)` approximates the patch-to-patch factor `F_ij` by
+the midpoint rule; only patches that reflect receive. A shooting pass asks for the columns of
+its shooters; those not computed yet are computed in **one batched query**:
+
+1. the pairs that can exchange light at all (the receiver's centroid in front of the
+   shooter's plane, a shooter corner in front of the receiver's plane) are kept;
+2. their closed forms, in float64 NumPy (clipping only the pairs that straddle a plane);
+3. all their shadow rays, lifted off both surfaces by `1e-4` of the scene's diagonal and
+   limited to the open segment between them, in one call of `renderer.trace.occluded`
+   (Embree on the CPU; emitter shapes of `renderer.lights` block them too), padded to a
+   multiple of `RAYS_PER_BLOCK` so that one compiled kernel serves every query.
+
+A batch that the pass does not fill is filled with columns not computed yet, so no ray is
+traced twice. The kernel and the arithmetic run on the host CPU; only the ray engine may run
+elsewhere.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from common.aot_cache import AotCache
+from renderer import lights as lights_mod
+from renderer import trace
+from renderer.integrators.radiosity import kernels
+from renderer.integrators.radiosity.patches import Patches, _grid_template
+from renderer.lights import LightSet
+
+DEFAULT_RAYS = 4
+"""Shadow rays per receiver and shooter (a square)."""
+RAYS_PER_QUERY = 1 << 21
+"""Most shadow rays of one batched query (its live receiver-shooter pairs × rays): bounds
+its memory; the shooter batch is sized for it."""
+RAYS_PER_BLOCK = 1 << 18
+"""Rays per block of the compiled visibility kernel (a query pads to a whole number)."""
+LIFT = 1e-4
+"""Offset of ray end points from their surfaces, as a fraction of the scene's diagonal."""
+T_EPS = 1e-4
+"""Fraction of each segment left out at each end."""
+PLANE_EPS = 1e-6
+"""Heights above a plane below this fraction of the scene's diagonal count as in it (float32
+corners and normals are that far from exact)."""
+
+
+def strata(samples: int) -> np.ndarray:
+    """Barycentric corners `(S, 3, 3)` of the `S = m²` sub-triangles of the regular grid."""
+    m = math.isqrt(samples) if samples >= 1 else 0
+    if m * m != samples or m < 1:
+        raise ValueError(f"form-factor samples must be a square (1, 4, 9, ...), got {samples}")
+    grid, tris = _grid_template(m)
+    weights = np.stack([m - grid[:, 0] - grid[:, 1], grid[:, 0], grid[:, 1]], axis=1) / m
+    return weights[tris].astype(np.float32)
+
+
+def stratified_on_triangle(corners, u, cells, xp=jnp):
+    """One point uniform in each stratum (a sub-triangle, `cells (S, 3, 3)` barycentric) of
+    triangles `corners (..., 3, 3)`, from `u (..., S, 2)` (the square-root map); `xp` is
+    `jax.numpy` or `numpy`."""
+    s = xp.sqrt(u[..., 0])
+    weights = xp.stack([1.0 - s, s * (1.0 - u[..., 1]), s * u[..., 1]], axis=-1)
+    bary = sum(weights[..., k, None] * cells[:, k] for k in range(3))  # (..., S, 3)
+    c = corners[..., None, :, :]
+    return sum(bary[..., k, None] * c[..., k, :] for k in range(3))
+
+
+def blocked(tree, lights: LightSet | None, origin, direction, tmax):
+    """Whether a triangle or an emitter shape of `lights` blocks each segment `(0, tmax)` of
+    the unit `direction` (traceable)."""
+    hit = trace.occluded(tree, origin, direction, tmax=tmax, tmin=0.0)
+    if lights is None:
+        return hit
+    return hit | lights_mod.occluded(lights, origin, direction, tmax)
+
+
+_KERNELS = AotCache("render")
+
+
+def trace_free(tree, lights: LightSet | None, origin, direction, tmax) -> tuple[np.ndarray, float]:
+    """Whether nothing blocks each segment `(0, tmax)` of the rays `origin, direction
+    (N, 3)` (float32), traced in blocks of `RAYS_PER_BLOCK` by one compiled kernel (the
+    last block padded with empty segments); and the seconds its compile took now (0 when
+    compiled before in this process)."""
+    n = origin.shape[0]
+    if n == 0:
+        return np.zeros(0, bool), 0.0
+    padded = -(-n // RAYS_PER_BLOCK) * RAYS_PER_BLOCK
+    origin, direction = (np.pad(a, ((0, padded - n), (0, 0))) for a in (origin, direction))
+    tmax = np.pad(tmax, (0, padded - n))
+    block = slice(0, RAYS_PER_BLOCK)
+    args = (tree, lights, origin[block], direction[block], tmax[block])
+    fn, seconds = _KERNELS.compiled(("radiosity visibility", AotCache.signature(args)),
+                                    lambda: jax.jit(blocked), *args)
+    hits = [fn(tree, lights, *(jnp.asarray(a[b:b + RAYS_PER_BLOCK])
+                               for a in (origin, direction, tmax)))
+            for b in range(0, padded, RAYS_PER_BLOCK)]
+    return ~np.concatenate([np.asarray(h) for h in hits])[:n], seconds
+
+
+class FormFactorColumns:
+    """The form factors `F[i, j]` from each receiving patch `i` to each patch `j`, computed
+    a batch of columns `j` at a time when a pass first asks for them (module docstring), and
+    kept (`(receivers, P)` float32).
+
+    **Arguments:**
+
+    - `tree`: `renderer.trace.build` over the scene's triangles (the occluders).
+    - `patches`: from `make_patches`; those that reflect receive.
+    - `lights`: the scene's `LightSet`, whose emitter shapes occlude too (default: none).
+    - `rays`: shadow rays per receiver and shooter (a square).
+    - `seed`: of the shadow rays' end points.
+    - `batch`: shooters per query (default: `RAYS_PER_QUERY` rays if half the pairs live).
+
+    **Attributes:** `receivers (R,)` patch numbers; `computed (P,)` bool; `queries`, `rays_traced`,
+    `compile_s` and `query_s` (seconds of the visibility kernel's compile and of the queries).
+    """
+
+    def __init__(self, tree, patches: Patches, *, lights: LightSet | None = None,
+                 rays: int = DEFAULT_RAYS, seed: int = 0, batch: int | None = None):
+        self.cells = strata(rays)  # a square, or a clear error now
+        self.patches, self.tree, self.lights, self.rays = patches, tree, lights, rays
+        self.receivers = np.flatnonzero(patches.reflectance.max(axis=1) > 0)
+        p, r = patches.count, self.receivers.size
+        self.batch = batch or max(1, min(p, 2 * RAYS_PER_QUERY // max(r * rays, 1)))
+        self.values = np.zeros((r, p), np.float32)
+        self.computed = np.zeros(p, bool)
+        self.queries = self.rays_traced = 0
+        self.compile_s = self.query_s = 0.0
+        self._seed = seed
+        self._lift = LIFT * patches.scale
+        self._centroid = patches.corners[self.receivers].mean(axis=1).astype(np.float64)
+        self._normal = patches.normal[self.receivers].astype(np.float64)
+        self._eps = PLANE_EPS * patches.scale
+
+    def __call__(self, shooters: np.ndarray) -> np.ndarray:
+        """`F (R, len(shooters))`: the columns of `shooters` (at most `batch` new ones),
+        computed in one query if any is new."""
+        shooters = np.asarray(shooters, np.int64)
+        missing = np.unique(shooters[~self.computed[shooters]])
+        if missing.size:
+            if missing.size > self.batch:
+                raise ValueError(f"{missing.size} new shooters in one pass; a query holds "
+                                 f"{self.batch}")
+            spare = np.flatnonzero(~self.computed)
+            spare = spare[~np.isin(spare, missing)][: self.batch - missing.size]
+            self._query(np.concatenate([missing, spare]))
+        return self.values[:, shooters]
+
+    def _query(self, shooters: np.ndarray) -> None:
+        start_time = time.perf_counter()
+        p = self.patches
+        corners = p.corners[shooters].astype(np.float64)
+        normal = p.normal[shooters].astype(np.float64)
+        closed = kernels.closed_forms(self._centroid, self._normal, corners, normal,
+                                      self._eps)
+        recv, shot = np.nonzero(closed > 0)
+        count = recv.size * self.rays
+        origin, direction = np.empty((count, 3), np.float32), np.empty((count, 3), np.float32)
+        tmax = np.empty(count, np.float32)
+        kernels.segments(self._centroid, self._normal, corners, normal, recv, shot,
+                         self.cells.astype(np.float64), self._lift, T_EPS,
+                         self._seed * 1_000_003 + self.queries, origin, direction, tmax)
+        free, seconds = trace_free(self.tree, self.lights, origin, direction, tmax)
+        column = np.zeros((self.receivers.size, shooters.size), np.float32)
+        column[recv, shot] = closed[recv, shot] * free.reshape(-1, self.rays).mean(axis=1)
+        self.values[:, shooters] = column
+        self.computed[shooters] = True
+        self.queries += 1
+        self.rays_traced += count
+        self.compile_s += seconds
+        self.query_s += time.perf_counter() - start_time - seconds
+
+
+def form_factor_matrix(columns: FormFactorColumns) -> np.ndarray:
+    """Every column of `columns`, computed (one query per `batch` shooters): `F (P, P)`
+    float32, rows of patches that do not reflect 0 (they receive nothing)."""
+    p = columns.patches.count
+    for start in range(0, p, columns.batch):
+        columns(np.arange(start, min(start + columns.batch, p)))
+    f = np.zeros((p, p), np.float32)
+    f[columns.receivers] = columns.values
+    return f
