@@ -101,5 +101,7 @@ def progress_bar(*, desc: str, total: int | None = None, unit: str = "it",
     """
     stream = sys.stderr if stream is None else stream
     if enabled and is_terminal(stream):
-        return _TerminalBar(total=total, desc=desc, unit=unit, leave=leave, file=stream)
+        # disable=False: the choice is made here (tqdm's TQDM_DISABLE would override it).
+        return _TerminalBar(total=total, desc=desc, unit=unit, leave=leave, file=stream,
+                            disable=False)
     return StageLines(stream, desc, total, unit, enabled=enabled)
