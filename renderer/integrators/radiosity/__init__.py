@@ -151,7 +151,7 @@ def solve_scene(scene: Scene, tree, *, max_edge: float | None = None,
     times["first_shot"] = time.perf_counter() - start
     columns = FormFactorColumns(tree, patches, lights=lights, rays=rays, seed=seed)
     start = time.perf_counter()
-    with progress_bar(desc="radiosity passes", unit="pass", enabled=progress) as bar:
+    with progress_bar(desc="radiosity passes", unit="passes", enabled=progress) as bar:
         solution = shoot(columns, direct, tol=tol, bounces=bounces, on_pass=bar.update)
     total = time.perf_counter() - start
     times["form_factors"] = columns.query_s
