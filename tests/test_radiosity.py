@@ -22,13 +22,16 @@ from renderer.integrators.radiosity import (
     default_max_edge,
     diffuse_albedo,
     diffuse_scene,
+    direct_radiance,
     form_factor_matrix,
+    light_polygons,
     make_patches,
     patch_count,
     shoot,
 )
 from renderer.integrators.radiosity import kernels
 from renderer.integrators.radiosity.patches import _grid_template, cell_corners, sub_triangle
+from renderer.lights import LightSet
 from renderer.rendering import RenderOptions, render
 from renderer.trace.camera import generate_rays
 from renderer.usd import load_stage
@@ -201,6 +204,41 @@ def test_shooting_converges_to_the_linear_solve(cornell):
     two = shoot(columns, bounces=2)
     one_step = le + rho * (f @ le)
     np.testing.assert_allclose(two.radiance, le + rho * (f @ one_step), rtol=1e-5, atol=1e-7)
+
+
+RECT_LIGHT = '''
+    def RectLight "Light"
+    {
+        float inputs:height = 0.5
+        float inputs:intensity = 12
+        float inputs:width = 0.8
+        float3 xformOp:rotateXYZ = (-90, 0, 0)
+        double3 xformOp:translate = (0.2, 1, 0)
+        uniform token[] xformOpOrder = ["xformOp:translate", "xformOp:rotateXYZ"]
+    }'''
+
+
+def test_rect_lights_shoot_as_light_polygons(tmp_path):
+    """An unshaped rect light becomes light polygons of its radiance and area; what a floor
+    receives of them (closed forms, nothing in the way) is what the first shot's light
+    samples estimate, patch by patch within their noise, and in all within the midpoint
+    rule's error (the receiving point is each patch's centroid)."""
+    scene = load(tmp_path, quad("Floor", "[(-1, 0, 1), (1, 0, 1), (1, 0, -1), (-1, 0, -1)]")
+                 + RECT_LIGHT)
+    tree, lights = trace.build(scene.geometry), LightSet.from_scene(scene)
+    patches = make_patches(scene, 0.25)
+    polygons = light_polygons(scene, 0.3)
+    assert polygons.kinds == ("rect",) and len(polygons.area) == 2 * 3 * 2
+    assert polygons.area.sum() == pytest.approx(0.4, rel=1e-6)
+    np.testing.assert_allclose(polygons.emission, 12.0)
+    np.testing.assert_allclose(polygons.normal, [[0, -1, 0]] * len(polygons.area), atol=1e-6)
+    columns = FormFactorColumns(tree, patches, lights=lights, polygons=polygons)
+    shot = shoot(columns, bounces=1).radiance
+    sampled = direct_radiance(tree, lights, patches, samples=1024)
+    assert not np.any(direct_radiance(tree, lights, patches, shot=("rect",)))
+    np.testing.assert_allclose(shot, sampled, rtol=0.03)
+    area = patches.area
+    assert area @ shot.sum(axis=1) == pytest.approx(area @ sampled.sum(axis=1), rel=5e-3)
 
 
 def test_default_subdivision_keeps_to_the_patch_budget(cornell):

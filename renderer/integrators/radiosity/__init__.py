@@ -13,8 +13,9 @@ module of its own:
 1. **Patches** (`patches`): every reflecting or emitting triangle side split into
    sub-triangles on a regular grid, within a patch budget; each has the Lambertian albedo
    of its material (`diffuse_albedo`) and its emitted radiance.
-2. **The light of the other lights** (`first_shot`): point, rect, dome and the other
-   analytic lights are not patches; the radiance `D` each patch reflects of them comes first.
+2. **Lights**: emissive triangles are patches; unshaped rect lights become light polygons
+   that shoot like patches (`light_polygons`); the radiance `D` each patch reflects of the
+   other lights (point, sphere, disk, dome, ...) comes first (`first_shot`).
 3. **Progressive refinement** (`shooting`): the patches of most unshot power shoot, a batch
    per pass, until the unshot power is below a fraction `tol` of the sources' (the residual
    is reported); `max_depth` counts bounces as a path tracer does.
@@ -62,10 +63,12 @@ from renderer.integrators.radiosity.integrator import (
 )
 from renderer.integrators.radiosity.patches import (
     DEFAULT_PATCH_BUDGET,
+    LightPolygons,
     Patches,
     default_max_edge,
     diffuse_albedo,
     diffuse_scene,
+    light_polygons,
     make_patches,
     patch_count,
 )
@@ -81,6 +84,7 @@ __all__ = [
     "RADIOSITY_SHADINGS",
     "RAYS_PER_QUERY",
     "FormFactorColumns",
+    "LightPolygons",
     "Patches",
     "RadiosityIntegrator",
     "RadiositySolution",
@@ -90,6 +94,7 @@ __all__ = [
     "diffuse_scene",
     "direct_radiance",
     "form_factor_matrix",
+    "light_polygons",
     "make_patches",
     "patch_count",
     "shoot",
@@ -146,10 +151,13 @@ def solve_scene(scene: Scene, tree, *, max_edge: float | None = None,
     times, start = {}, time.perf_counter()
     patches = make_patches(scene, max_edge)
     times["patches"] = time.perf_counter() - start
+    polygons = light_polygons(scene, max_edge)
     start = time.perf_counter()
-    direct = direct_radiance(tree, lights, patches, samples=light_samples, seed=seed + 1)
+    direct = direct_radiance(tree, lights, patches, samples=light_samples, seed=seed + 1,
+                             shot=polygons.kinds)
     times["first_shot"] = time.perf_counter() - start
-    columns = FormFactorColumns(tree, patches, lights=lights, rays=rays, seed=seed)
+    columns = FormFactorColumns(tree, patches, lights=lights, polygons=polygons, rays=rays,
+                                seed=seed)
     start = time.perf_counter()
     with progress_bar(desc="radiosity passes", unit="passes", enabled=progress) as bar:
         solution = shoot(columns, direct, tol=tol, bounces=bounces, on_pass=bar.update)

@@ -1,7 +1,9 @@
 """The light that patches reflect straight from the lights that are not patches.
 
-Emissive triangles are patches and shoot like any other; every other light type of
-`renderer.lights` (point, sphere, rect, disk, cylinder, distant, dome) is not, so the
+Emissive triangles are patches and shoot like any other, and unshaped rect lights shoot as
+light polygons (`renderer.integrators.radiosity.patches.light_polygons`); every other light
+type of `renderer.lights` (point, sphere, disk, cylinder, distant, dome, shaped rects) does
+not, so the
 radiance a patch reflects of it, `D_i = ρ_i / π · E_i`, is computed first ("first shot"):
 the irradiance `E_i` is averaged over `samples` stratified points of the patch (one jittered
 point per cell of its `√samples × √samples` barycentric grid), each with one light sample
@@ -38,11 +40,10 @@ LIGHT_SAMPLES = 64
 """Points (each with one light sample per light type) per patch (a square)."""
 
 
-@functools.partial(jax.jit, static_argnames="samples")
-def _patch_irradiance(tree, lights, corners, normal, key, lift, *, samples):
-    """Irradiance `(K, 3)` of patches `corners (K, 3, 3)`, `normal (K, 3)` from every light
-    type of `lights` but `mesh` (module docstring)."""
-    kinds = tuple(k for k in lights.kinds if k != "mesh")
+@functools.partial(jax.jit, static_argnames=("samples", "kinds"))
+def _patch_irradiance(tree, lights, corners, normal, key, lift, *, samples, kinds):
+    """Irradiance `(K, 3)` of patches `corners (K, 3, 3)`, `normal (K, 3)` from the light
+    types `kinds` of `lights` (module docstring)."""
     key_point, key_light = jax.random.split(key)
     u = jax.random.uniform(key_point, (corners.shape[0], samples, 2), dtype=corners.dtype)
     x = stratified_on_triangle(corners, u, jnp.asarray(strata(samples))).reshape(-1, 3)
@@ -65,26 +66,30 @@ def _patch_irradiance(tree, lights, corners, normal, key, lift, *, samples):
 
 
 def direct_radiance(tree, lights: LightSet, patches: Patches, *,
-                    samples: int = LIGHT_SAMPLES, seed: int = 0) -> np.ndarray:
+                    samples: int = LIGHT_SAMPLES, seed: int = 0,
+                    shot: tuple[str, ...] = ()) -> np.ndarray:
     """`D (P, 3)` float32: the radiance each patch reflects of the light that reaches it
-    straight from the lights that are not emissive triangles (module docstring).
+    straight from the lights that are neither emissive triangles nor light polygons
+    (module docstring).
 
     **Arguments:** the BVH `tree` and `LightSet` of the scene, the `patches`, the `samples`
-    (points and light samples per patch and light type; a square) and their `seed`.
+    (points and light samples per patch and light type; a square), their `seed`, and the
+    light types that shoot as light polygons (`shot`, left out here).
     """
     out = np.zeros((patches.count, 3), np.float32)
     reflecting = np.flatnonzero(patches.reflectance.max(axis=1) > 0)
-    kinds = sum(k != "mesh" for k in lights.kinds)
+    kinds = tuple(k for k in lights.kinds if k != "mesh" and k not in shot)
     if not reflecting.size or not kinds:
         return out
-    chunk = min(max(RAYS_PER_QUERY // (samples * kinds), 1), reflecting.size)
+    chunk = min(max(RAYS_PER_QUERY // (samples * len(kinds)), 1), reflecting.size)
     corners, normal = jnp.asarray(patches.corners), jnp.asarray(patches.normal)
     key = jax.random.key(seed)
     lift = np.float32(LIFT * patches.scale)
     for k, start in enumerate(range(0, reflecting.size, chunk)):
         rows = reflecting[np.minimum(np.arange(start, start + chunk), reflecting.size - 1)]
         e = _patch_irradiance(tree, lights, corners[rows], normal[rows],
-                              jax.random.fold_in(key, k), lift, samples=samples)
+                              jax.random.fold_in(key, k), lift, samples=samples,
+                              kinds=kinds)
         stop = min(start + chunk, reflecting.size)
         out[reflecting[start:stop]] = np.asarray(e)[: stop - start]
     return (patches.reflectance / np.pi * out).astype(np.float32)

@@ -45,7 +45,7 @@ from common.aot_cache import AotCache
 from renderer import lights as lights_mod
 from renderer import trace
 from renderer.integrators.radiosity import kernels
-from renderer.integrators.radiosity.patches import Patches, _grid_template
+from renderer.integrators.radiosity.patches import LightPolygons, Patches, _grid_template
 from renderer.lights import LightSet
 
 DEFAULT_RAYS = 4
@@ -126,22 +126,32 @@ class FormFactorColumns:
     **Arguments:**
 
     - `tree`: `renderer.trace.build` over the scene's triangles (the occluders).
-    - `patches`: from `make_patches`; those that reflect receive.
+    - `patches`: from `make_patches`; those that reflect receive, all shoot.
     - `lights`: the scene's `LightSet`, whose emitter shapes occlude too (default: none).
+    - `polygons`: `light_polygons`, which shoot too, as shooters `P .. P + E - 1`.
     - `rays`: shadow rays per receiver and shooter (a square).
     - `seed`: of the shadow rays' end points.
     - `batch`: shooters per query (default: `RAYS_PER_QUERY` rays if half the pairs live).
 
-    **Attributes:** `receivers (R,)` patch numbers; `computed (P,)` bool; `queries`, `rays_traced`,
-    `compile_s` and `query_s` (seconds of the visibility kernel's compile and of the queries).
+    **Attributes:** `receivers (R,)` patch numbers; the shooters' `shooter_corners`,
+    `shooter_normal`, `shooter_area`, `shooter_emission` (patches, then light polygons);
+    `computed` bool per shooter; `queries`, `rays_traced`, `compile_s` and `query_s`
+    (seconds of the visibility kernel's compile and of the queries).
     """
 
     def __init__(self, tree, patches: Patches, *, lights: LightSet | None = None,
-                 rays: int = DEFAULT_RAYS, seed: int = 0, batch: int | None = None):
+                 polygons: LightPolygons | None = None, rays: int = DEFAULT_RAYS,
+                 seed: int = 0, batch: int | None = None):
         self.cells = strata(rays)  # a square, or a clear error now
         self.patches, self.tree, self.lights, self.rays = patches, tree, lights, rays
+        self.polygons = LightPolygons.none() if polygons is None else polygons
         self.receivers = np.flatnonzero(patches.reflectance.max(axis=1) > 0)
-        p, r = patches.count, self.receivers.size
+        q = self.polygons
+        self.shooter_corners = np.concatenate([patches.corners, q.corners])
+        self.shooter_normal = np.concatenate([patches.normal, q.normal])
+        self.shooter_area = np.concatenate([patches.area, q.area])
+        self.shooter_emission = np.concatenate([patches.emission, q.emission])
+        p, r = self.shooter_area.size, self.receivers.size
         self.batch = batch or max(1, min(p, 2 * RAYS_PER_QUERY // max(r * rays, 1)))
         self.values = np.zeros((r, p), np.float32)
         self.computed = np.zeros(p, bool)
@@ -169,9 +179,8 @@ class FormFactorColumns:
 
     def _query(self, shooters: np.ndarray) -> None:
         start_time = time.perf_counter()
-        p = self.patches
-        corners = p.corners[shooters].astype(np.float64)
-        normal = p.normal[shooters].astype(np.float64)
+        corners = self.shooter_corners[shooters].astype(np.float64)
+        normal = self.shooter_normal[shooters].astype(np.float64)
         closed = kernels.closed_forms(self._centroid, self._normal, corners, normal,
                                       self._eps)
         recv, shot = np.nonzero(closed > 0)
@@ -193,11 +202,12 @@ class FormFactorColumns:
 
 
 def form_factor_matrix(columns: FormFactorColumns) -> np.ndarray:
-    """Every column of `columns`, computed (one query per `batch` shooters): `F (P, P)`
-    float32, rows of patches that do not reflect 0 (they receive nothing)."""
-    p = columns.patches.count
-    for start in range(0, p, columns.batch):
-        columns(np.arange(start, min(start + columns.batch, p)))
-    f = np.zeros((p, p), np.float32)
+    """Every column of `columns`, computed (one query per `batch` shooters): `F (P, P + E)`
+    float32 (patches, then light polygons), rows of patches that do not reflect 0 (they
+    receive nothing)."""
+    p, shooters = columns.patches.count, columns.shooter_area.size
+    for start in range(0, shooters, columns.batch):
+        columns(np.arange(start, min(start + columns.batch, shooters)))
+    f = np.zeros((p, shooters), np.float32)
     f[columns.receivers] = columns.values
     return f

@@ -270,3 +270,59 @@ def make_patches(scene: Scene, max_edge: float) -> Patches:
         side_grid=side_grid.astype(np.int32),
         grid_vertex=grid_vertex.astype(np.int32),
     )
+
+
+# ---------------------------------------------------------------------------------------
+# Light polygons
+# ---------------------------------------------------------------------------------------
+
+
+class LightPolygons(NamedTuple):
+    """Emitters that shoot like patches but are not scene triangles (NumPy float32): `E`
+    triangles with `corners (E, 3, 3)`, the unit `normal (E, 3)` of their emitting side,
+    `area (E,)` and emitted radiance `emission (E, 3)`; `kinds`: the light types they stand
+    for (their tables need no first shot)."""
+
+    corners: np.ndarray
+    normal: np.ndarray
+    area: np.ndarray
+    emission: np.ndarray
+    kinds: tuple[str, ...]
+
+    @classmethod
+    def none(cls) -> LightPolygons:
+        z = np.zeros
+        return cls(z((0, 3, 3), np.float32), z((0, 3), np.float32), z(0, np.float32),
+                   z((0, 3), np.float32), ())
+
+
+def light_polygons(scene: Scene, max_edge: float) -> LightPolygons:
+    """The `RectLight`s as light polygons, each split into a grid of cells of at most
+    `max_edge` a side, two triangles each, when no rect light is shaped (a cone narrower
+    than the hemisphere, or a focus: the closed form assumes uniform radiance); else none
+    (the first shot samples them)."""
+    rect = scene.lights.rect
+    if not scene.lights.count("rect"):
+        return LightPolygons.none()
+    s = rect.shaping
+    cone = (1.0 - np.asarray(s.cone_softness)) * np.asarray(s.cone_angle)
+    if np.any(cone < np.pi / 2) or np.any(np.asarray(s.focus) > 0):
+        return LightPolygons.none()
+    tris, normals, emission = [], [], []
+    for c, hu, hv, n, radiance in zip(*(np.asarray(a, np.float64) for a in (
+            rect.center, rect.half_u, rect.half_v, rect.normal, rect.radiance)), strict=True):
+        nu = max(int(np.ceil(2 * np.linalg.norm(hu) / max_edge)), 1)
+        nv = max(int(np.ceil(2 * np.linalg.norm(hv) / max_edge)), 1)
+        a, b = np.meshgrid(np.linspace(-1, 1, nu + 1), np.linspace(-1, 1, nv + 1), indexing="ij")
+        grid = c + a[..., None] * hu + b[..., None] * hv
+        p00, p10, p11, p01 = grid[:-1, :-1], grid[1:, :-1], grid[1:, 1:], grid[:-1, 1:]
+        quads = np.concatenate([np.stack([p00, p10, p11], -2), np.stack([p00, p11, p01], -2)])
+        tris.append(quads.reshape(-1, 3, 3))
+        normals.append(np.broadcast_to(n, (tris[-1].shape[0], 3)))
+        emission.append(np.broadcast_to(radiance, (tris[-1].shape[0], 3)))
+    corners = np.concatenate(tris)
+    area = 0.5 * np.linalg.norm(np.cross(corners[:, 1] - corners[:, 0],
+                                         corners[:, 2] - corners[:, 0]), axis=1)
+    f32 = np.float32
+    return LightPolygons(corners.astype(f32), np.concatenate(normals).astype(f32),
+                         area.astype(f32), np.concatenate(emission).astype(f32), ("rect",))

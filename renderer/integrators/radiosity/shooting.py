@@ -2,8 +2,8 @@
 Greenberg 1988), the form factors computed as the shooters need them.
 
 In radiance units (`L = B / π` for a Lambertian surface) the equation is
-`L_i = S_i + ρ_i Σ_j F_ij L_j`, `S` the sources (emission `Le` and the first shot `D` of the
-lights that are not patches). Each patch holds its radiance `L` and the part of it not yet
+`L_i = S_i + ρ_i Σ_j F_ij L_j`, `S` the sources (emission `Le` of patches and of light
+polygons, which shoot but do not receive, and the first shot `D` of the other lights). Each patch holds its radiance `L` and the part of it not yet
 shot, `U`, both starting at `S`. A **pass** takes the `batch` patches of largest unshot power
 `A_j Σ_c U_j` (the columns `F[:, j]` of `FormFactorColumns`, computed in one query when they
 are new), and shoots them: every receiver gains `ΔL_i = ρ_i Σ_j F_ij U_j`, added to its `L`
@@ -60,7 +60,8 @@ def shoot(columns: FormFactorColumns, direct=None, *, tol: float = DEFAULT_TOL,
 
     **Arguments:**
 
-    - `columns`: the form factors of the patches (`columns.patches`: reflectance, emission).
+    - `columns`: the form factors of the patches (`columns.patches`: reflectance) and
+      the shooters' areas and emission (patches, then light polygons).
     - `direct`: `D (P, 3)` of `renderer.integrators.radiosity.first_shot` (default 0).
     - `tol`: the stopping rule's fraction of unshot power.
     - `bounces`: None: shoot the largest first until `tol`; `k >= 0`: `k` generations.
@@ -72,9 +73,10 @@ def shoot(columns: FormFactorColumns, direct=None, *, tol: float = DEFAULT_TOL,
     if not tol >= 0:
         raise ValueError(f"tol must be >= 0, got {tol!r}")
     p = columns.patches
-    area = p.area.astype(np.float64)
-    emission = p.emission.astype(np.float64)
-    direct = np.zeros_like(emission) if direct is None else np.asarray(direct, np.float64)
+    area = columns.shooter_area.astype(np.float64)
+    emission = columns.shooter_emission.astype(np.float64)
+    direct = np.zeros_like(emission) if direct is None else np.concatenate(
+        [direct, np.zeros((area.size - p.count, 3))]).astype(np.float64)
     sources = emission + direct if bounces is None else emission
     radiance, unshot = sources.copy(), sources.copy()
     total = float(area @ (emission + direct).sum(axis=1))
@@ -114,4 +116,5 @@ def shoot(columns: FormFactorColumns, direct=None, *, tol: float = DEFAULT_TOL,
             radiance += gain
             unshot = gain
             history.append(residual())
-    return Shooting(radiance.astype(np.float32), passes, shots, residual(), tuple(history))
+    return Shooting(radiance[: p.count].astype(np.float32), passes, shots, residual(),
+                    tuple(history))
