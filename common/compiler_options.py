@@ -1,5 +1,6 @@
 """XLA compiler options for the project's ahead-of-time compiled kernels: the renderer's
-render kernel (`"render"`) and the fitting solves (`"fit"`), on a CPU backend (other
+render kernel (`"render"`, or `"lookup"` for mode `radiosity`) and the fitting solves
+(`"fit"`), on a CPU backend (other
 backends get XLA's defaults).
 
 - both: `xla_cpu_prefer_vector_width = 512` lets LLVM use 512-bit vectors where the CPU has
@@ -11,6 +12,9 @@ backends get XLA's defaults).
   fitting solves about twice as fast and run them as fast (the renderer would run slower
   with them, so it keeps the default); the solves keep YNNPACK's reductions, which are long
   there (sums over thousands of samples).
+- `"lookup"`: render kernels whose shading is a table lookup (mode `radiosity`), where the
+  compile, not the run, is most of a render: the older loop emitters as for `"fit"` (the
+  radiosity kernel of a 96 × 96 × 16 spp image compiles in 2.0 s of CPU instead of 3.3 s).
 
 The measurements behind each choice are in `docs/benchmarks.md` ("Compiler options").
 
@@ -26,11 +30,12 @@ import jax
 CPU_COMPILER_OPTIONS = {
     "render": {"xla_cpu_prefer_vector_width": 512, "xla_cpu_experimental_ynn_fusion_type": ""},
     "fit": {"xla_cpu_prefer_vector_width": 512, "xla_cpu_use_fusion_emitters": False},
+    "lookup": {"xla_cpu_prefer_vector_width": 512, "xla_cpu_use_fusion_emitters": False},
 }
 
 
 def compiler_options(kernel: str) -> dict | None:
-    """The options for `kernel` (`"render"` or `"fit"`) on the default backend: those of
+    """The options for `kernel` (a key of `CPU_COMPILER_OPTIONS`) on the default backend: those of
     `CPU_COMPILER_OPTIONS` on a CPU, none elsewhere."""
     if kernel not in CPU_COMPILER_OPTIONS:
         raise ValueError(f"unknown kernel kind {kernel!r}; known: "

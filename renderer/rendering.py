@@ -324,19 +324,20 @@ def _kernel(static, dyn, camera, key, width, rows, spp):
     return sample_sums(eqx.combine(dyn, static), camera, key, width, rows, spp)
 
 
-_KERNELS = AotCache("render")
+_KERNELS = {kind: AotCache(kind) for kind in ("render", "lookup")}
 
 
 def _compiled(integrator, camera, key, width, rows, spp):
-    """The kernel compiled for this integrator structure and shape (kept per process), and
-    the seconds its compilation took (0 when it was kept)."""
+    """The kernel compiled for this integrator structure and shape (kept per process) with
+    the compiler options of its `kernel_kind`, and the seconds its compilation took (0 when
+    it was kept)."""
     dyn, static = eqx.partition(integrator, eqx.is_array)
     signature = (AotCache.signature(integrator), width, rows, spp)
 
     def make():
         return jax.jit(lambda dy, cam, k: _kernel(static, dy, cam, k, width, rows, spp))
 
-    return _KERNELS.compiled(signature, make, dyn, camera, key)
+    return _KERNELS[integrator.kernel_kind].compiled(signature, make, dyn, camera, key)
 
 
 def render(scene: Scene, options: RenderOptions, *, tree=None) -> RenderResult:

@@ -54,6 +54,12 @@ class AbstractIntegrator(eqx.Module):
         declares a static field of this name."""
         return ()
 
+    @property
+    def kernel_kind(self) -> str:
+        """The `common.compiler_options` kind its render kernel is compiled as: `"render"`,
+        or `"lookup"` for a mode whose shading is a table lookup."""
+        return "render"
+
     @abc.abstractmethod
     def li(self, rays: Rays, key) -> PixelSamples:
         """Shade a batch of camera rays with the PRNG `key` (deterministic for a key)."""

@@ -94,7 +94,7 @@ def blocked(tree, lights: LightSet | None, origin, direction, tmax):
     return hit | lights_mod.occluded(lights, origin, direction, tmax)
 
 
-_KERNELS = AotCache("render")
+_KERNELS = AotCache("lookup")
 
 
 def trace_free(tree, lights: LightSet | None, origin, direction, tmax) -> tuple[np.ndarray, float]:

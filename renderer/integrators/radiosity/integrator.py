@@ -73,6 +73,11 @@ class RadiosityIntegrator(AbstractIntegrator):
             p.side_of, p.side_n, p.side_patch, p.side_grid, p.grid_vertex, radiance,
             p.reflectance, vertex)), shading, tuple(warnings))
 
+    @property
+    def kernel_kind(self) -> str:
+        """`"lookup"`: the render kernel only looks the solution up (compiles faster so)."""
+        return "lookup"
+
     def _lookup(self, surf):
         """Radiance and reflectance `(N, 3)` at the surfaces `surf`."""
         side = self.side_of[surf.triangle, jnp.where(surf.front, 0, 1)]
