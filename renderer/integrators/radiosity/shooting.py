@@ -49,8 +49,8 @@ class Shooting(NamedTuple):
 def _shoot(columns: FormFactorColumns, shooters, unshot, into: np.ndarray) -> None:
     """Add to `into` (`(P, 3)`, only the receivers' rows) what `shooters` give with the
     unshot radiance `unshot (K, 3)`."""
-    rho = columns.patches.reflectance[columns.receivers].astype(np.float64)
-    into[columns.receivers] += rho * (columns(shooters).astype(np.float64) @ unshot)
+    rho = columns.patches.reflectance[columns.receivers]
+    into[columns.receivers] += rho * (columns(shooters) @ unshot.astype(np.float32))
 
 
 def shoot(columns: FormFactorColumns, direct=None, *, tol: float = DEFAULT_TOL,
