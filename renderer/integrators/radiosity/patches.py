@@ -163,7 +163,10 @@ def _sides(scene: Scene):
     """Per triangle side that reflects or emits: triangle, back flag, unit normal,
     reflectance, emission, material; and all the triangles' corners (float64)."""
     g = scene.geometry
-    tri = np.asarray(g.vertices, dtype=np.float64)
+    tri = np.asarray(g.vertices, dtype=np.float64).reshape(-1, 3, 3)
+    if not len(tri):
+        none = np.zeros((0, 3))
+        return tri, np.zeros(0, np.int64), np.zeros(0, bool), none, none, none, np.zeros(0, np.int64)
     material = np.asarray(g.material)
     albedo = np.stack([diffuse_albedo(r.model)[0] for r in scene.materials])[material]
     emission = np.stack([np.asarray(r.emission, np.float64) for r in scene.materials])[material]
