@@ -81,3 +81,17 @@ def test_a_piped_render_command_writes_no_carriage_returns(tmp_path, mode):
     assert any(line.startswith(f"{mode}: 1/1 chunks in ") for line in stages), result.output
     if mode == "radiosity":
         assert any(line.startswith("radiosity passes: ") for line in stages), result.output
+
+
+def test_units_report_one_line_per_run_when_piped(capsys):
+    """`common.units.Runner(progress=True)` in this process: the run's line, with its
+    units done and failed, on the standard error (captured: not a terminal)."""
+    from common.units import Runner, Unit
+
+    units = [Unit(str(k), abs, (-k,)) for k in range(3)] + [Unit("bad", int, ("x",))]
+    outcomes = Runner(progress=True).run(units, desc="fits")
+    assert [o.value for o in outcomes[:3]] == [0, 1, 2] and not outcomes[3].ok
+    err = capsys.readouterr().err
+    assert "\r" not in err
+    (line,) = [line for line in err.splitlines() if line.startswith("fits: ")]
+    assert line.startswith("fits: 4/4 units in ") and line.endswith("(running=0, failed=1)")
