@@ -50,6 +50,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+
 from common import memory
 from common.aot_cache import AotCache
 from common.progress import progress_bar

@@ -62,11 +62,10 @@ def test_disabled_writes_nothing_anywhere():
 def test_a_piped_render_command_writes_no_carriage_returns(tmp_path, mode):
     """`brdf-scene render` with its output captured (not a terminal): one line per stage,
     each with its seconds, and no bar updates."""
+    from conftest import shared_file
     from typer.testing import CliRunner
 
     from renderer.cli import app
-
-    from conftest import shared_file
 
     scene = shared_file("usd/cornell-box.usda")
     args = ["render", str(scene), "--mode", mode, "--width", "8", "--height", "8", "--spp",

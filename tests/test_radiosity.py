@@ -24,12 +24,12 @@ from renderer.integrators.radiosity import (
     diffuse_scene,
     direct_radiance,
     form_factor_matrix,
+    kernels,
     light_polygons,
     make_patches,
     patch_count,
     shoot,
 )
-from renderer.integrators.radiosity import kernels
 from renderer.integrators.radiosity.patches import _grid_template, cell_corners, sub_triangle
 from renderer.lights import LightSet
 from renderer.rendering import RenderOptions, render
@@ -194,10 +194,12 @@ def test_shooting_converges_to_the_linear_solve(cornell):
     for tol in (1e-2, 1e-4):
         result = shoot(columns, tol=tol)
         assert result.residual <= tol < result.history[0]
-        assert all(b <= a + 1e-12 for a, b in zip(result.history, result.history[1:]))
+        history = np.array(result.history)
+        assert np.all(np.diff(history) <= 1e-12)
         area = patches.area.astype(np.float64)
         power_error = (area @ np.abs(result.radiance - exact).sum(axis=1)) / (area @ le.sum(axis=1))
-        assert power_error <= 2.0 * tol  # ρ ≤ 0.73: the unshot light adds at most 2.7 tol
+        # What the unshot light would still add: at most ρ / (1 - ρ) ≤ 0.73 / 0.27 of it.
+        assert power_error <= 2.7 * tol
         assert np.all(result.radiance <= exact + 1e-5)  # shooting only adds light
     zero = shoot(columns, bounces=0)
     np.testing.assert_array_equal(zero.radiance, patches.emission)
