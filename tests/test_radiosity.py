@@ -173,6 +173,8 @@ def test_form_factors_inside_a_closed_box_sum_to_one(closed_box):
     traced = columns.rays_traced
     columns(np.arange(10))  # kept: no query, no ray
     assert (columns.queries, columns.rays_traced) == (-(-patches.count // 40), traced)
+    with pytest.raises(ValueError, match="must be a square .* got 3"):
+        FormFactorColumns(tree, patches, rays=3)
 
 
 @pytest.fixture(scope="module")

@@ -30,7 +30,6 @@ from renderer.integrators.radiosity.form_factors import (
     T_EPS,
     blocked,
     strata,
-    stratified_on_triangle,
 )
 from renderer.integrators.radiosity.patches import Patches
 from renderer.lights import LightSet
@@ -38,6 +37,16 @@ from renderer.lights.solid_angle import unit_length
 
 LIGHT_SAMPLES = 64
 """Points (each with one light sample per light type) per patch (a square)."""
+
+
+def stratified_on_triangle(corners, u, cells):
+    """One point uniform in each stratum (a sub-triangle, `cells (S, 3, 3)` barycentric) of
+    triangles `corners (..., 3, 3)`, from `u (..., S, 2)` (the square-root map)."""
+    s = jnp.sqrt(u[..., 0])
+    weights = jnp.stack([1.0 - s, s * (1.0 - u[..., 1]), s * u[..., 1]], axis=-1)
+    bary = sum(weights[..., k, None] * cells[:, k] for k in range(3))  # (..., S, 3)
+    c = corners[..., None, :, :]
+    return sum(bary[..., k, None] * c[..., k, :] for k in range(3))
 
 
 @functools.partial(jax.jit, static_argnames=("samples", "kinds"))

@@ -21,14 +21,15 @@ its shooters; those not computed yet are computed in **one batched query**:
 
 1. the pairs that can exchange light at all (the receiver's centroid in front of the
    shooter's plane, a shooter corner in front of the receiver's plane) are kept;
-2. their closed forms, in float64 NumPy (clipping only the pairs that straddle a plane);
-3. all their shadow rays, lifted off both surfaces by `1e-4` of the scene's diagonal and
-   limited to the open segment between them, in one call of `renderer.trace.occluded`
+2. their closed forms (`renderer.integrators.radiosity.kernels`: compiled loops, float64);
+3. all their shadow rays (made by the same loops), lifted off both surfaces by `1e-4` of
+   the scene's diagonal and limited to the open segment between them, in one call of
+   `renderer.trace.occluded`
    (Embree on the CPU; emitter shapes of `renderer.lights` block them too), padded to a
    multiple of `RAYS_PER_BLOCK` so that one compiled kernel serves every query.
 
 A batch that the pass does not fill is filled with columns not computed yet, so no ray is
-traced twice. The kernel and the arithmetic run on the host CPU; only the ray engine may run
+traced twice. The loops and the arithmetic run on the host CPU; only the ray engine may run
 elsewhere.
 """
 
@@ -68,21 +69,11 @@ def strata(samples: int) -> np.ndarray:
     """Barycentric corners `(S, 3, 3)` of the `S = m²` sub-triangles of the regular grid."""
     m = math.isqrt(samples) if samples >= 1 else 0
     if m * m != samples or m < 1:
-        raise ValueError(f"form-factor samples must be a square (1, 4, 9, ...), got {samples}")
+        raise ValueError(f"radiosity samples per patch must be a square (1, 4, 9, ...), "
+                         f"got {samples}")
     grid, tris = _grid_template(m)
     weights = np.stack([m - grid[:, 0] - grid[:, 1], grid[:, 0], grid[:, 1]], axis=1) / m
     return weights[tris].astype(np.float32)
-
-
-def stratified_on_triangle(corners, u, cells, xp=jnp):
-    """One point uniform in each stratum (a sub-triangle, `cells (S, 3, 3)` barycentric) of
-    triangles `corners (..., 3, 3)`, from `u (..., S, 2)` (the square-root map); `xp` is
-    `jax.numpy` or `numpy`."""
-    s = xp.sqrt(u[..., 0])
-    weights = xp.stack([1.0 - s, s * (1.0 - u[..., 1]), s * u[..., 1]], axis=-1)
-    bary = sum(weights[..., k, None] * cells[:, k] for k in range(3))  # (..., S, 3)
-    c = corners[..., None, :, :]
-    return sum(bary[..., k, None] * c[..., k, :] for k in range(3))
 
 
 def blocked(tree, lights: LightSet | None, origin, direction, tmax):
