@@ -256,8 +256,12 @@ def test_image_weights_converge_to_the_lambert_integral():
 # -- writing -----------------------------------------------------------------------------
 
 
-def test_save_measurement_writes_samples_and_images(tmp_path):
-    m = gonio.measure(WHITE, mode="image", lights=2, resolution=16, spp=4, progress=False)
+def test_save_measurement_writes_samples_and_images(tmp_path, capsys):
+    """(With its progress on: the standard error is captured, not a terminal, so one line
+    with the stage's time and no bar.)"""
+    m = gonio.measure(WHITE, mode="image", lights=2, resolution=16, spp=4, progress=True)
+    err = capsys.readouterr().err
+    assert "\r" not in err and "light directions: 2/2 lights in " in err
     written = gonio.save_measurement(m, tmp_path / "white.npz")
     assert [p.name for p in written] == ["white.npz", "white_light00.exr", "white_light01.exr"]
     s = load(written[0])
