@@ -43,12 +43,15 @@ integrator = RadiosityIntegrator.from_solution(scene, tree, solution.patches,
 
 from __future__ import annotations
 
+import os
 import time
 from typing import NamedTuple
 
+import jax
 import numpy as np
 
 from common.progress import progress_bar
+from renderer import trace
 from renderer.integrators.radiosity.first_shot import LIGHT_SAMPLES, direct_radiance
 from renderer.integrators.radiosity.form_factors import (
     DEFAULT_RAYS,
@@ -75,6 +78,8 @@ from renderer.integrators.radiosity.patches import (
 from renderer.integrators.radiosity.shooting import DEFAULT_TOL, Shooting, shoot
 from renderer.lights import LightSet
 from renderer.scene import Scene
+from renderer.trace import embree
+from renderer.trace.accel import BACKEND_ENV
 
 __all__ = [
     "DEFAULT_PATCH_BUDGET",
@@ -100,6 +105,7 @@ __all__ = [
     "shoot",
     "solve_scene",
     "vertex_radiance",
+    "visibility_engine",
 ]
 
 
@@ -124,6 +130,18 @@ class RadiositySolution(NamedTuple):
     times: dict
 
 
+def visibility_engine(scene: Scene, tree):
+    """The ray engine of the form factors' and the first shot's shadow rays: `tree`, or
+    Embree in its place where `tree` is the all-triangles kernel that `renderer.trace.build`
+    chooses for small scenes (right for camera rays; on the millions of shadow rays of the
+    form factors, 3.4 times the CPU time of Embree on the Cornell box) and Embree runs here,
+    unless `BRDF_TRACE_BACKEND` names the engine."""
+    if (tree.backend != "all" or os.environ.get(BACKEND_ENV)
+            or jax.default_backend() != "cpu" or not embree.available()):
+        return tree
+    return trace.build(scene.geometry, backend="embree")
+
+
 def solve_scene(scene: Scene, tree, *, max_edge: float | None = None,
                 rays: int = DEFAULT_RAYS, light_samples: int = LIGHT_SAMPLES,
                 bounces: int | None = None, tol: float = DEFAULT_TOL, seed: int = 0,
@@ -133,7 +151,8 @@ def solve_scene(scene: Scene, tree, *, max_edge: float | None = None,
 
     **Arguments:**
 
-    - `scene`, `tree`: the scene (its materials' Lambertian parts are used) and its BVH.
+    - `scene`, `tree`: the scene (its materials' Lambertian parts are used) and its ray
+      engine (`visibility_engine` may trace the shadow rays with another).
     - `max_edge`: longest patch edge, metres; default: `DEFAULT_PATCH_BUDGET` patches.
     - `rays`: shadow rays per receiver and shooter (a square).
     - `light_samples`: points and light samples per patch and light type (a square).
@@ -146,6 +165,7 @@ def solve_scene(scene: Scene, tree, *, max_edge: float | None = None,
                          "none (its lights alone render in mode direct)")
     warnings = diffuse_scene(scene)[1]
     lights = LightSet.from_scene(scene)
+    tree = visibility_engine(scene, tree)
     if max_edge is None:
         max_edge = default_max_edge(scene)
     times, start = {}, time.perf_counter()
