@@ -375,3 +375,17 @@ def test_radiosity_reports_what_it_drops_and_is_compared_on_the_diffuse_scene(tm
                for m in ref_scene.materials)
     np.testing.assert_allclose(np.asarray(ref_scene.materials[0].model.albedo),
                                diffuse_albedo(scene.materials[0].model)[0])
+
+
+def test_shadow_rays_go_through_embree_where_it_runs(cornell, monkeypatch):
+    """The Cornell box's 32 triangles get the all-triangles kernel for camera rays; the form
+    factors' shadow rays take Embree instead, unless the engine is named."""
+    from renderer.integrators.radiosity import visibility_engine
+    from renderer.trace import embree
+
+    scene, tree = cornell
+    assert tree.backend == "all"
+    expected = "embree" if embree.available() and jax.default_backend() == "cpu" else "all"
+    assert visibility_engine(scene, tree).backend == expected
+    monkeypatch.setenv("BRDF_TRACE_BACKEND", "all")
+    assert visibility_engine(scene, tree) is tree
