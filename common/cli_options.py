@@ -8,9 +8,11 @@ work starts.
 - `memory_limit`: the callback of `--max-memory` (`512M`, `2G`, `4e9`), to bytes.
 - `usage_error(exc, option)`: a `typer.BadParameter` for an error found after parsing that is
   still the command line's fault (an output path that would overwrite an input).
-- `Workers`, `Cluster`: the `--workers N` and `--cluster ADDRESS` options of the commands
-  whose units of work may run on a Dask cluster (`common.cluster`), and `check_cluster`,
-  which refuses both at once.
+- `Workers`, `Cluster`, `ClusterTimeout`: the `--workers N`, `--cluster ADDRESS` and
+  `--cluster-timeout SECONDS` options of the commands whose units of work may run on a Dask
+  cluster (`common.cluster`); `check_cluster`, which refuses both at once, more workers than
+  the machine holds and a malformed address; `cluster_session`, which says "connecting to
+  ADDRESS..." on standard error before it waits for the scheduler.
 """
 
 from __future__ import annotations
@@ -37,13 +39,26 @@ Cluster = Annotated[str | None, typer.Option(
 
 
 def check_cluster(workers: int | None, cluster: str | None) -> None:
-    """A usage error for `--workers` with `--cluster` (`common.cluster.check_choice`)."""
+    """A usage error for `--workers` with `--cluster`, too many workers or a malformed
+    address (`common.cluster.check_choice`), naming the option at fault."""
     from common.cluster import check_choice
 
     try:
         check_choice(workers, cluster)
     except ValueError as exc:
-        raise usage_error(exc, "--workers / --cluster") from None
+        option = next((o for o in ("--workers", "--cluster") if str(exc).startswith(o)),
+                      "--workers / --cluster")
+        raise usage_error(exc, option) from None
+
+
+def cluster_session(workers: int | None, cluster: str | None, timeout: float):
+    """`common.cluster.cluster_client` of the options, announcing on standard error the
+    scheduler it connects to (and for how long it waits) before it waits."""
+    from common.cluster import cluster_client
+
+    if cluster is not None:
+        typer.echo(f"connecting to {cluster} (waiting up to {timeout:g} s)...", err=True)
+    return cluster_client(workers, cluster, timeout=timeout)
 
 
 def finite(value: float | None) -> float | None:
@@ -59,6 +74,20 @@ def non_negative_finite(value: float | None) -> float | None:
     if value is not None and value < 0:
         raise typer.BadParameter(f"{value} is negative; give a number >= 0")
     return value
+
+
+def positive_finite(value: float | None) -> float | None:
+    """`value` unless it is not a finite number > 0 (None passes)."""
+    finite(value)
+    if value is not None and value <= 0:
+        raise typer.BadParameter(f"{value} is not positive")
+    return value
+
+
+ClusterTimeout = Annotated[float, typer.Option(
+    "--cluster-timeout", metavar="SECONDS", callback=positive_finite,
+    help="--cluster: seconds to wait for the scheduler to answer")]
+"""The option's default is `common.cluster.DEFAULT_TIMEOUT_S`."""
 
 
 def memory_limit(value: str | None) -> int | None:

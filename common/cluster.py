@@ -13,7 +13,10 @@ with cluster_client(workers=2) as client:      # None: in this process
   batch), each running one unit at a time (`threads_per_worker=1`), without a dashboard. The
   CPUs this process may use are shared out among them (`common.worker_setup`): on 2 cores two
   workers get one core each, for JAX's thread pools and Embree's ray threads alike.
-- **`address`**: a running scheduler (`tcp://host:8786`) whose workers were started elsewhere
+- **`workers=N`** is refused above `max_workers()`: the CPUs this process may use, or fewer
+  where the available memory holds fewer worker processes.
+- **`address`**: a running scheduler (`tcp://host:8786`; `check_address` refuses a malformed
+  one before anything runs; `timeout` seconds to answer, default 10) whose workers were started elsewhere
   (SLURM through dask-jobqueue, Kubernetes: `docs/cluster.md`) with `--preload
   common.worker_setup`. Each worker is asked what its set-up did; a worker started without it
   is named in a warning (its JAX would use every CPU of its machine), and a cluster whose
@@ -31,21 +34,61 @@ from __future__ import annotations
 import contextlib
 import logging
 import os
+import re
 import warnings
 from collections.abc import Iterator
 
-from common import compilation_cache, worker_setup
+from common import compilation_cache, memory, worker_setup
 
 PRELOAD = "common.worker_setup"
 
 
+DEFAULT_TIMEOUT_S = 10.0
+"""Seconds to wait for a scheduler at `--cluster ADDRESS` before giving up (`--cluster-timeout`)."""
+WORKER_BYTES = 1 << 29
+"""Memory one worker process of a local cluster holds at least: a Python interpreter with
+JAX, XLA's runtime and the workbench's compiled kernels (about 0.3 to 0.5 GiB each)."""
+SCHEMES = ("tcp", "tls", "inproc", "ucx", "ws", "wss")
+"""The address schemes of Dask's communication layer."""
+_ADDRESS = re.compile(r"(?:(?P<scheme>[A-Za-z][A-Za-z0-9+.-]*)://)?(?P<host>\[[0-9A-Fa-f:.]+\]|"
+                      r"[A-Za-z0-9_.-]+)(?::(?P<port>[0-9]{1,5}))?/?")
+
+
+def max_workers() -> int:
+    """The most worker processes this machine can hold: no more than the CPUs this process
+    may use (each worker runs one unit at a time; more would only share the CPUs) nor than
+    the available memory holds at `WORKER_BYTES` each; at least 1."""
+    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    free = memory.available()
+    by_memory = cpus if free is None else free // WORKER_BYTES
+    return max(1, min(cpus or 1, by_memory))
+
+
+def check_address(address: str) -> None:
+    """`ValueError` naming `--cluster` unless `address` is a scheduler address: an optional
+    scheme of `SCHEMES` (`tcp://`), a host name or IP address and an optional port."""
+    match = _ADDRESS.fullmatch(address.strip())
+    port = match and match.group("port")
+    if (match is None or (match.group("scheme") or "tcp").lower() not in SCHEMES
+            or (port is not None and not 0 < int(port) < 65536)):
+        raise ValueError(f"--cluster {address!r} is not a scheduler address such as "
+                         f"tcp://host:8786 (schemes: {', '.join(SCHEMES)})")
+
+
 def check_choice(workers: int | None, address: str | None) -> None:
-    """Refuse both a worker count and an address, or a count below 1 (`ValueError`)."""
+    """Refuse both a worker count and an address, a count below 1 or above `max_workers`,
+    or a malformed address (`ValueError` naming the option)."""
     if workers is not None and address is not None:
         raise ValueError("give either --workers (a local cluster) or --cluster (a running "
                          "scheduler), not both")
     if workers is not None and workers < 1:
         raise ValueError(f"--workers must be at least 1, got {workers}")
+    if workers is not None and workers > (most := max_workers()):
+        raise ValueError(f"--workers {workers}: this machine can hold at most {most} worker "
+                         f"processes (one per CPU this process may use, "
+                         f"{memory.format_size(WORKER_BYTES)} of memory each)")
+    if address is not None:
+        check_address(address)
 
 
 def worker_environment(workers: int, threads: int | None = None) -> dict[str, str]:
@@ -89,9 +132,11 @@ def check_workers(client) -> dict[str, dict]:
 
 @contextlib.contextmanager
 def cluster_client(workers: int | None = None, address: str | None = None, *,
-                   threads: int | None = None) -> Iterator[object | None]:
+                   threads: int | None = None,
+                   timeout: float = DEFAULT_TIMEOUT_S) -> Iterator[object | None]:
     """A `distributed.Client` for `workers` local processes or the scheduler at `address`
-    (None for neither), closed (and a local cluster shut down) on leaving."""
+    (None for neither), closed (and a local cluster shut down) on leaving. `OSError` naming
+    the address when no scheduler answers there within `timeout` seconds."""
     check_choice(workers, address)
     if workers is None and address is None:
         yield None
@@ -103,6 +148,10 @@ def cluster_client(workers: int | None = None, address: str | None = None, *,
             cluster = stack.enter_context(local_cluster(workers, threads=threads))
             client = stack.enter_context(Client(cluster))
         else:
-            client = stack.enter_context(Client(address, timeout="30s"))
+            try:
+                client = stack.enter_context(Client(address, timeout=f"{timeout}s"))
+            except (OSError, TimeoutError) as exc:
+                raise OSError(f"--cluster {address}: no Dask scheduler answered within "
+                              f"{timeout:g} s (--cluster-timeout): {exc}") from None
             check_workers(client)
         yield client

@@ -119,16 +119,21 @@ def node_inputs(node: mx.Node) -> dict:
 
 def parse_value(mx_type: str, text: str):
     """A MaterialX value string as Python: numbers, booleans, strings, or tuples of floats
-    for vector, colour and matrix types."""
-    if mx_type == "float":
-        return float(text)
-    if mx_type == "integer":
-        return int(text)
-    if mx_type == "boolean":
-        return text.strip().lower() == "true"
+    for vector, colour and matrix types; `ValueError` saying what the text is not
+    (`'red' is not a float`)."""
     if mx_type in ("string", "filename"):
         return text
-    values = tuple(float(v) for v in text.replace(";", ",").split(","))
+    if mx_type == "boolean":
+        return text.strip().lower() == "true"
+    try:
+        if mx_type == "float":
+            return float(text)
+        if mx_type == "integer":
+            return int(text)
+        values = tuple(float(v) for v in text.replace(";", ",").split(","))
+    except ValueError:
+        raise ValueError(f"{text!r} is not a{'n' if mx_type[0] in 'aeiou' else ''} "
+                         f"{mx_type} value") from None
     if mx_type == "matrix33":
         return tuple(values[i:i + 3] for i in range(0, 9, 3))
     if mx_type == "matrix44":
@@ -175,22 +180,28 @@ def _mx_value(mx_type: str, value):
     return value
 
 
-def document_layer(doc: mx.Document, root: str = "/MaterialX") -> Sdf.Layer:
+def document_layer(doc: mx.Document, root: str = "/MaterialX",
+                   problems: list[str] | None = None) -> Sdf.Layer:
     """An anonymous layer with the document's materials at `<root>/Materials/<name>` and
-    its shader nodes at `<root>/Shaders/<name>` (the layout of `usdMtlx`)."""
+    its shader nodes at `<root>/Shaders/<name>` (the layout of `usdMtlx`). An input whose
+    value does not parse as its type (`value="red"` on a float) is left unset, so that its
+    default applies, and described in `problems` (its element path, the text and the type),
+    for the caller to report with the document's name."""
     layer = Sdf.Layer.CreateAnonymous(_layer_name(doc))
     stage = Usd.Stage.Open(layer)
     root_path = Sdf.Path(root)
     stage.DefinePrim(root_path, "Scope")
     stage.DefinePrim(root_path.AppendChild("Materials"), "Scope")
     for material in doc.getMaterialNodes():
-        author_material(material, stage, root_path.AppendPath(f"Materials/{prim_name(material.getName())}"))
+        author_material(material, stage,
+                        root_path.AppendPath(f"Materials/{prim_name(material.getName())}"),
+                        problems)
     shaders = root_path.AppendChild("Shaders")
     for material in doc.getMaterialNodes():
         for shader in mx.getShaderNodes(material):
             if not stage.GetPrimAtPath(shaders):
                 stage.DefinePrim(shaders, "Scope")
-            _Author(stage, _source_dir(doc)).node(shader, shaders)
+            _Author(stage, _source_dir(doc), problems).node(shader, shaders)
     return layer
 
 
@@ -204,13 +215,15 @@ def _source_dir(doc: mx.Document) -> Path | None:
     return Path(uri).resolve().parent if uri else None
 
 
-def author_material(material: mx.Node, stage: Usd.Stage, path) -> UsdShade.Material:
+def author_material(material: mx.Node, stage: Usd.Stage, path,
+                    problems: list[str] | None = None) -> UsdShade.Material:
     """Write the `surfacematerial` node `material` (with the nodes and graphs it uses) as
     the UsdShade material at `path` of `stage` (defined if absent), on the `mtlx` render
-    context; returns the material."""
+    context; returns the material. Inputs that do not parse go to `problems`
+    (`document_layer`)."""
     path = Sdf.Path(str(path))
     usd_material = UsdShade.Material.Define(stage, path)
-    author = _Author(stage, _source_dir(material.getDocument()))
+    author = _Author(stage, _source_dir(material.getDocument()), problems)
     for inp in material.getInputs():
         upstream = inp.getConnectedNode()
         if upstream is None:
@@ -230,8 +243,19 @@ def author_material(material: mx.Node, stage: Usd.Stage, path) -> UsdShade.Mater
 class _Author:
     """Writes MaterialX nodes and node graphs as UsdShade prims under a parent prim."""
 
-    def __init__(self, stage: Usd.Stage, source_dir: Path | None):
+    def __init__(self, stage: Usd.Stage, source_dir: Path | None,
+                 problems: list[str] | None = None):
         self.stage, self.source_dir = stage, source_dir
+        self.problems = problems if problems is not None else []
+
+    def _set(self, usd_input, inp, sdf_type) -> None:
+        """Set `usd_input` to the value of the MaterialX input `inp`, or leave it unset and
+        record the problem when the value does not parse."""
+        try:
+            usd_input.Set(self._value(inp, sdf_type))
+        except ValueError as exc:
+            self.problems.append(f"input {inp.getNamePath()}: {exc}; left unset (its default "
+                                 "applies)")
 
     def node(self, node: mx.Node, parent: Sdf.Path, graph: UsdShade.NodeGraph | None = None):
         path = parent.AppendChild(prim_name(node.getName()))
@@ -274,7 +298,7 @@ class _Author:
         elif inp.getInterfaceName() and graph is not None:
             usd_input.ConnectToSource(graph.GetInput(inp.getInterfaceName()))
         elif inp.getValueString():
-            usd_input.Set(self._value(inp, sdf_type))
+            self._set(usd_input, inp, sdf_type)
 
     def graph(self, ng: mx.NodeGraph, parent: Sdf.Path) -> UsdShade.NodeGraph:
         path = parent.AppendChild(prim_name(ng.getName()))
@@ -286,7 +310,7 @@ class _Author:
             graph_input = usd_graph.CreateInput(
                 inp.getName(), SDF_TYPES.get(inp.getType(), Sdf.ValueTypeNames.Token))
             if inp.getValueString():
-                graph_input.Set(self._value(inp, graph_input.GetTypeName()))
+                self._set(graph_input, inp, graph_input.GetTypeName())
         for out in ng.getOutputs():
             graph_output = usd_graph.CreateOutput(
                 out.getName(), SDF_TYPES.get(out.getType(), Sdf.ValueTypeNames.Token))

@@ -11,13 +11,40 @@ tree of dicts and lists by None and records where it was, as a JSON Pointer (RFC
 record = {}
 text = json.dumps({**strict(data, "", record), "nonfinite": record}, allow_nan=False)
 ```
+
+`loads(text)` reads JSON that came from a user's file: it refuses (`ValueError`) text that is
+not JSON and values nested deeper than `MAX_DEPTH` levels, which Python's recursive parser,
+writer and `strict` cannot hold (a `RecursionError` would otherwise escape far from the file).
 """
 
 from __future__ import annotations
 
+import json
 import math
 
 import numpy as np
+
+
+MAX_DEPTH = 64
+"""The deepest nesting of lists and objects `loads` accepts (metadata needs a handful)."""
+
+
+def loads(text: str | bytes, max_depth: int = MAX_DEPTH):
+    """`json.loads(text)`, refusing with `ValueError` invalid JSON and values nested deeper
+    than `max_depth` (module docstring)."""
+    try:
+        value = json.loads(text)
+    except RecursionError:
+        raise ValueError(f"JSON nested deeper than {max_depth} levels") from None
+    stack = [(value, 1)]
+    while stack:
+        node, depth = stack.pop()
+        children = node.values() if isinstance(node, dict) else node \
+            if isinstance(node, list) else ()
+        if children and depth > max_depth:
+            raise ValueError(f"JSON nested deeper than {max_depth} levels")
+        stack.extend((child, depth + 1) for child in children)
+    return value
 
 
 def _name(x: float) -> str:

@@ -62,6 +62,17 @@ def load_for_fitting(path: Path) -> FileFits:
     return FileFits(Path(path), samples)
 
 
+def check_names(models: Sequence[str], solvers: Sequence[str], loss: str) -> None:
+    """`ValueError` for an unknown model, solver or loss name, naming it and the known ones
+    (the message starts with `unknown model`, `unknown solver` or `unknown loss`)."""
+    for name in models:
+        get_model(name)
+    for name in solvers:
+        solver_info(name)
+    if loss not in LOSSES:
+        raise ValueError(f"unknown loss {loss!r}; known: {', '.join(LOSSES)}")
+
+
 def fit_files(
     paths: Sequence[Path],
     models: Sequence[str],
@@ -98,12 +109,7 @@ def fit_files(
     """
     if not (isinstance(tolerance, int | float) and math.isfinite(tolerance) and tolerance >= 0):
         raise ValueError(f"tolerance: must be a finite number >= 0, got {tolerance!r}")
-    for name in models:
-        get_model(name)  # unknown names fail here, before any work, with the known names
-    for name in solvers:
-        solver_info(name)
-    if loss not in LOSSES:
-        raise ValueError(f"unknown loss {loss!r}; known: {', '.join(LOSSES)}")
+    check_names(models, solvers, loss)
     groups(len(paths), group_size)  # a bad group size fails here, before any work
     files = [load_for_fitting(Path(p)) for p in paths]
     good = [f for f in files if f.ok]
@@ -121,10 +127,14 @@ def fit_files(
     return files
 
 
-def _read_group(text: str) -> list[dict]:
-    """A cached fit group's fits (raises, so that the cache recomputes it, for a file that
-    does not hold them)."""
+def _read_group(text: str, files: int) -> list[dict]:
+    """A cached fit group's fits, one per file of the group (raises, so that the cache
+    recomputes it, for a file that does not hold them: not JSON, not fits, or another
+    number of them)."""
     value = json.loads(text)
+    if not isinstance(value, list) or len(value) != files:
+        raise ValueError(f"expected a list of {files} fits, found "
+                         f"{len(value) if isinstance(value, list) else type(value).__name__}")
     group_results(value)
     return value
 
@@ -146,8 +156,10 @@ def _fit_groups(good: list[FileFits], models, solvers, loss, starts, seed, group
                                   f"{members.stop} of {len(good)}")
                 jobs.append((model, solver, [good[i] for i in members], unit))
     found = {}
-    for *_, unit in jobs:
-        cached = cache.load_text("fit-groups", unit.key, _read_group) if cache else None
+    for _, _, members, unit in jobs:
+        cached = cache.load_text("fit-groups", unit.key,
+                                 lambda text, n=len(members): _read_group(text, n)) \
+            if cache else None
         if cached is not None:
             found[unit.key] = cached
     todo = [unit for *_, unit in jobs if unit.key not in found]

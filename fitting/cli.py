@@ -31,11 +31,14 @@ from typing import Annotated
 import typer
 
 from common import compilation_cache
+from common.cluster import DEFAULT_TIMEOUT_S
 from common.cli_options import (
     MAX_MEMORY_HELP,
     Cluster,
+    ClusterTimeout,
     Workers,
     check_cluster,
+    cluster_session,
     memory_limit,
     non_negative_finite,
     usage_error,
@@ -107,14 +110,14 @@ def _source(bsdf: str | None, model: str | None, params: str):
     return text if text.startswith("<") else Path(text)
 
 
-def _check_outputs(outputs: dict, inputs=(), directories=None) -> None:
+def _check_outputs(outputs: dict, inputs=(), directories=None, owned=None) -> None:
     """`common.outputs.check_outputs`, its refusals as usage errors of the option named."""
     from common.outputs import OutputPathError, check_outputs
 
     try:
-        check_outputs(outputs, inputs, directories)
+        check_outputs(outputs, inputs, directories, owned)
     except OutputPathError as exc:
-        option = next((name for name in (*outputs, *(directories or {}))
+        option = next((name for name in (*outputs, *(directories or {}), *(owned or {}))
                        if str(exc).startswith(name)), None)
         raise usage_error(exc, option or "--output") from None
 
@@ -169,8 +172,12 @@ def measure(
     steps_deg = _numbers(steps, 4, float, "--steps")
     grid = _numbers(cells, 3, int, "--cells")
     source = _source(bsdf, model, params)
-    _check_outputs({"--output": output}, [source] if isinstance(source, Path) else [])
     from . import gonio, summary
+
+    images = gonio.image_paths(output, lights) if mode == "image" else []
+    _check_outputs({"--output": output, **{f"--output (image of light {k})": p
+                                           for k, p in enumerate(images)}},
+                   [source] if isinstance(source, Path) else [])
 
     start = time.perf_counter()
     try:
@@ -274,6 +281,7 @@ def fit(
                                            "batch)")] = None,
     workers: Workers = None,
     cluster: Cluster = None,
+    cluster_timeout: ClusterTimeout = DEFAULT_TIMEOUT_S,
 ):
     """Fit every file with every model (and solver); print a table, write JSON, a report
     and a USD material layer. Exit status 1 when any file or fit failed (the others are
@@ -281,26 +289,32 @@ def fit(
     from common import memory
 
     check_cluster(workers, cluster)
-    _check_outputs({"--output": output, "--usd": usd}, files, {"--report": report})
-    from .batch import exportable, fit_files
+    from .report import report_files
+
+    reported = {} if report is None else {
+        f"--report ({name})": report / name for name in report_files(files)}
+    _check_outputs({"--output": output, "--usd": usd, **reported}, files,
+                   {"--report": report}, owned={"--cache": cache})
+    from .batch import check_names, exportable, fit_files
     from .report import results_table, write_report
     from .result import save_results
 
     models = model or ["ggx"]
     solvers = solver or ["lm"]
-    from common.cluster import cluster_client
-
     try:
-        with memory.limited(max_memory), cluster_client(workers, cluster) as client:
+        check_names(models, solvers, loss)
+    except ValueError as exc:  # a bad model, solver or loss name: nothing can run
+        raise usage_error(exc, next(o for o in ("--model", "--solver", "--loss")
+                                    if str(exc).startswith(f"unknown {o[2:]}"))) from None
+    try:
+        with memory.limited(max_memory), \
+                cluster_session(workers, cluster, cluster_timeout) as client:
             fitted = fit_files(files, models, solvers=solvers, loss=loss, starts=starts,
                                seed=seed, select=select, tolerance=tolerance,
                                progress=progress, client=client, cache_dir=cache)
-    except ValueError as exc:  # a bad model, solver or loss name: nothing can run
-        raise usage_error(exc, "--model" if "model" in str(exc) else
-                          "--solver" if "solver" in str(exc) else "--loss") from None
-    except (OSError, RuntimeError) as exc:  # a cluster that cannot be reached or used
+    except _ERRORS as exc:  # a cluster that cannot be reached or used, a cache unwritable
         _fail(exc)
-    typer.echo(results_table(fitted))
+    typer.echo(results_table(fitted, quote=str))
     results = [r for f in fitted for r in f.results]
     problems = []
     try:

@@ -11,7 +11,10 @@ spread uniformly over the pair of hemispheres, and otherwise only a stand-in (th
 says `"weights": "equal"`). A row with `|θ| >= 90°` (any `θ` outside `(-90°, 90°)`, such as
 `300°`) is below the horizon: an error naming the row, unless
 `load(..., drop_below_horizon=True)` drops and counts it. `φ` may take any finite value.
-The metadata line must hold a JSON object. Every problem with a file raises
+The metadata line must hold a JSON object (nested at most
+`common.strict_json.MAX_DEPTH` deep). Files as spreadsheets write them read as the plain file
+does: a UTF-8 byte-order mark (Excel's "CSV UTF-8"), CRLF line ends, header names with
+surrounding spaces or double quotes. Every problem with a file raises
 `fitting.samples.SamplesFileError` naming the file (and the row or line). Numbers are written with 17
 significant digits, so values and weights round-trip exactly; directions round-trip to about
 `1e-15` through the degrees.
@@ -26,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from common import memory
+from common import memory, strict_json
 from common.atomic import atomic_path
 
 from .samples import Samples, SamplesFileError, SamplesFileNotFound, now
@@ -69,7 +72,7 @@ def save(samples: Samples, path: str | os.PathLike) -> Path:
 
 
 def _header(path: Path, line: str) -> list[str]:
-    names = [name.strip().lower() for name in line.split(",")]
+    names = [name.strip().strip('"').strip().lower() for name in line.split(",")]
     if tuple(names[:7]) != COLUMNS or names[7:] not in ([], [WEIGHT]):
         raise SamplesFileError(
             path, f"header {line.strip()!r}; expected {','.join(COLUMNS)}[,{WEIGHT}]"
@@ -82,8 +85,8 @@ def _read_meta(path: Path, lines: list[str]) -> dict:
     if not (lines and lines[0].startswith(_META)):
         return {}
     try:
-        meta = json.loads(lines.pop(0)[len(_META) :])
-    except json.JSONDecodeError as exc:
+        meta = strict_json.loads(lines.pop(0)[len(_META) :])
+    except ValueError as exc:
         raise SamplesFileError(path, f"line 1: metadata is not valid JSON ({exc})") from None
     if not isinstance(meta, dict):
         raise SamplesFileError(
@@ -123,7 +126,7 @@ def load(path: str | os.PathLike, drop_below_horizon: bool = False) -> Samples:
         raise SamplesFileNotFound(path, "no such CSV file")
     memory.check(TEXT_COPIES * path.stat().st_size, f"reading the CSV file {path}")
     try:
-        lines = path.read_text().splitlines()
+        lines = path.read_text(encoding="utf-8-sig").splitlines()
     except (OSError, UnicodeDecodeError) as exc:
         raise SamplesFileError(path, f"not a CSV text file ({exc})") from None
     meta = _read_meta(path, lines)

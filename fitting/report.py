@@ -3,7 +3,10 @@ samples in the plane of incidence, and speed against error.
 
 `write_report(files, directory)` writes `report.md`, `speed_vs_error.png` (one point per
 model × solver: fit time against the optimised loss, both on log scales) and one
-`lobes_<file>.png` per file.
+`lobes_<index>_<file>.png` per file (`report_files` names them all before any work, for
+`common.outputs.check_outputs`). File names, errors and every other text that came from the
+user's files are escaped (`common.markdown.escape`), so that no Markdown viewer renders them
+as HTML or Markdown.
 """
 
 from __future__ import annotations
@@ -13,6 +16,7 @@ import re
 from pathlib import Path
 
 from common.atomic import atomic_path
+from common.markdown import escape
 
 from .batch import FileFits
 from .plot import plot_incidence_plane
@@ -24,18 +28,21 @@ def _fmt(v) -> str:
     return f"{v:.4g}" if isinstance(v, float) and math.isfinite(v) else str(v)
 
 
-def results_table(files: list[FileFits]) -> str:
-    """Markdown table: file, model, solver, parameters, every loss, time."""
+def results_table(files: list[FileFits], quote=escape) -> str:
+    """Markdown table: file, model, solver, parameters, every loss, time; `quote` turns the
+    texts from the user's files into cells (default `escape`, for a Markdown page; `str` for
+    a terminal)."""
     losses = sorted({k for f in files for r in f.results for k in r.losses})
     head = ["file", "model", "solver", "parameters", *losses, "compile s", "run s", "status"]
     rows = ["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
     for f in files:
         if not f.ok:
-            rows.append(f"| {f.path.name} | **failed** | | {f.error} |" + " |" * (len(head) - 4))
+            rows.append(f"| {quote(f.path.name)} | **failed** | | {quote(f.error)} |"
+                        + " |" * (len(head) - 4))
             continue
         for r in f.results:
             params = ", ".join(f"{k}={_fmt(v)}" for k, v in r.params.items())
-            cells = [f.path.name, r.model, r.solver, params,
+            cells = [quote(f.path.name), quote(r.model), r.solver, params,
                      *[f"{r.losses.get(k, math.nan):.3g}" for k in losses],
                      f"{r.time_compile:.2f}", f"{r.time_run:.3f}", r.status]
             rows.append("| " + " | ".join(cells) + " |")
@@ -70,36 +77,50 @@ def plot_speed_vs_error(files: list[FileFits], path: Path) -> None:
     plt.close(fig)
 
 
+REPORT_PAGE = "report.md"
+SPEED_PLOT = "speed_vs_error.png"
+
+
+def lobes_name(index: int, path: Path) -> str:
+    """The lobe plot's file name of the `index`-th samples file `path` (its stem with every
+    character outside `A-Za-z0-9_.-` as `_`)."""
+    return f"lobes_{index:02d}_{re.sub(r'[^A-Za-z0-9_.-]', '_', Path(path).stem)}.png"
+
+
+def report_files(paths: list[Path]) -> list[str]:
+    """Every file name `write_report` may write for the samples files `paths`, in order."""
+    return [REPORT_PAGE, SPEED_PLOT, *(lobes_name(i, p) for i, p in enumerate(paths))]
+
+
 def write_report(files: list[FileFits], directory) -> Path:
     """Write the report into `directory` (created if needed); returns the Markdown path."""
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
     parts = ["# Fit report", "", results_table(files), ""]
     if any(f.results for f in files):
-        plot_speed_vs_error(files, directory / "speed_vs_error.png")
-        parts += ["## Speed against error", "", "![speed against error](speed_vs_error.png)", ""]
+        plot_speed_vs_error(files, directory / SPEED_PLOT)
+        parts += ["## Speed against error", "", f"![speed against error]({SPEED_PLOT})", ""]
     for i, f in enumerate(files):
         if not f.results:
             continue
-        stem = re.sub(r"[^A-Za-z0-9_.-]", "_", f.path.stem)
-        image = f"lobes_{i:02d}_{stem}.png"
+        image = lobes_name(i, f.path)
         best = {}
         for r in f.results:  # one curve per model: its lowest-loss solver
             if r.model not in best or r.value < best[r.model].value:
                 best[r.model] = r
         plot_incidence_plane(f.samples, directory / image,
                              models={m: r.brdf() for m, r in best.items()})
-        parts += [f"## {f.path.name}", "", f"![fitted lobes]({image})", ""]
+        parts += [f"## {escape(f.path.name)}", "", f"![fitted lobes]({image})", ""]
         if f.selection is not None:
             s = f.selection
-            parts += [f"Selected model: **{s.best.model}** (simplest within "
+            parts += [f"Selected model: **{escape(s.best.model)}** (simplest within "
                       f"{100 * s.tolerance:g} % of the best {s.loss} loss)", "",
                       "| model | parameters | loss | time s | AIC | BIC |",
                       "| --- | --- | --- | --- | --- | --- |"]
             parts += [f"| {r.model} | {r.num_params} | {r.loss:.4g} | {r.time:.2f} | "
                       f"{r.aic:.1f} | {r.bic:.1f} |" for r in s.rows]
             parts.append("")
-    path = directory / "report.md"
+    path = directory / REPORT_PAGE
     with atomic_path(path) as tmp:
         tmp.write_text("\n".join(parts))
     return path

@@ -46,7 +46,7 @@ from pathlib import Path
 
 import numpy as np
 
-from common import memory
+from common import memory, strict_json
 from common.atomic import atomic_path
 
 FORMAT = "brdf-workbench samples"
@@ -87,7 +87,7 @@ def _normalise_meta(meta) -> dict:
         raise ValueError(f"meta: must be a dict, got {type(meta).__name__}")
     try:
         meta = json.loads(json.dumps(meta, allow_nan=False))
-    except (TypeError, ValueError) as exc:
+    except (TypeError, ValueError, RecursionError) as exc:
         raise ValueError(f"meta: not representable as JSON ({exc})") from None
     defaults = {key: None for key in META_KEYS}
     defaults.update(created=now(), version=FORMAT_VERSION)
@@ -269,8 +269,8 @@ def load(path: str | os.PathLike, drop_below_horizon: bool = False) -> Samples:
             path, f"format version {version} is newer than this reader's ({FORMAT_VERSION})"
         )
     try:
-        meta = json.loads(_scalar(path, contents, "meta", "U"))
-    except json.JSONDecodeError as exc:
+        meta = strict_json.loads(_scalar(path, contents, "meta", "U"))
+    except ValueError as exc:
         raise SamplesFileError(path, f"meta: not valid JSON ({exc})") from None
     try:
         build = Samples.above_horizon if drop_below_horizon else Samples

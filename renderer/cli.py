@@ -34,12 +34,16 @@ from common import compilation_cache
 from common.cli_options import (
     MAX_MEMORY_HELP,
     Cluster,
+    ClusterTimeout,
     Workers,
     check_cluster,
+    cluster_session,
     finite,
     memory_limit,
+    positive_finite,
     usage_error,
 )
+from common.cluster import DEFAULT_TIMEOUT_S
 
 MODE_NAMES = ("opengl", "direct", "path", "radiosity")  # renderer.rendering.MODES
 SHADING_NAMES = ("flat", "gouraud", "phong")  # renderer.integrators.opengl.SHADINGS
@@ -75,18 +79,21 @@ def _choice(value: str, allowed, option: str) -> str:
     return value
 
 
-def _positive_finite(value: float | None) -> float | None:
-    """A callback: `value` unless it is not a finite number > 0 (None passes)."""
-    finite(value)
-    if value is not None and value <= 0:
-        raise typer.BadParameter(f"{value} is not positive")
-    return value
-
-
 def _max_depth(value: int) -> int:
     if value == 0 or value < -1:
         raise typer.BadParameter(f"{value}: give -1 (unbounded) or a positive depth")
     return value
+
+
+def _models(names: list[str]) -> None:
+    """A usage error of `--model` for a name the model registry does not know."""
+    from brdf import get_model
+
+    for name in names:
+        try:
+            get_model(name)
+        except ValueError as exc:
+            raise usage_error(exc, "--model") from None
 
 
 def _fail(exc: Exception):
@@ -113,7 +120,7 @@ def render_command(
                                              "starts")] = 5,
     hide_emitters: Annotated[bool, Opt(help="path mode: camera rays do not see emitters")] = False,
     patch_size: Annotated[float | None, Opt(help="radiosity mode: longest patch edge, "
-                                                 "metres", callback=_positive_finite)] = None,
+                                                 "metres", callback=positive_finite)] = None,
     spp: Annotated[int, Opt(min=1, help="samples per pixel")] = 16,
     width: Annotated[int, Opt(min=1, help="image width in pixels")] = 256,
     height: Annotated[int, Opt(min=1, help="image height in pixels")] = 256,
@@ -205,7 +212,7 @@ def compare_command(
                                   callback=_max_depth)] = 8,
     tolerance: Annotated[float, Opt(help="selection: the largest relative RMS error of a "
                                          "material's swap that is good enough",
-                                    callback=_positive_finite)] = 0.05,
+                                    callback=positive_finite)] = 0.05,
     confidence: Annotated[float, Opt(help="one-sided confidence level of the error bounds "
                                           "the selection decides on")] = 0.95,
     fit_weighting: Annotated[str, Opt("--fit-weighting", help="fit to the uniform plan "
@@ -219,6 +226,7 @@ def compare_command(
     max_memory: MaxMemory = None,
     workers: Workers = None,
     cluster: Cluster = None,
+    cluster_timeout: ClusterTimeout = DEFAULT_TIMEOUT_S,
 ):
     """Measure and fit every ground-truth material, decide per material which candidate is
     good enough (paired renders with common random numbers, a confidence bound on each
@@ -228,10 +236,22 @@ def compare_command(
     from common.outputs import OutputPathError, check_outputs
 
     check_cluster(workers, cluster)
+    from renderer.compare.pipeline import scene_folders
+
+    folders = scene_folders(scenes)
     try:
-        check_outputs({}, directories={"--output": output, "--cache": cache})
+        check_outputs({"--output (report.html)": output / "report.html",
+                       "--output (results.json)": output / "results.json"}, scenes,
+                      directories={"--output": output},
+                      owned={"--cache": cache if cache is not None else output / "cache",
+                             **{f"--output (folder of {s})": output / f
+                                for s, f in zip(scenes, folders, strict=True)}})
     except OutputPathError as exc:
-        raise usage_error(exc, "--output") from None
+        raise usage_error(exc, "--output / --cache") from None
+    for s, f in zip(scenes, folders, strict=True):
+        if f != s.stem:
+            typer.echo(f"{s}: another scene has the file name {s.name}; this one's files go "
+                       f"to {output / f}", err=True)
     from tqdm.auto import tqdm
 
     from renderer.compare import CompareOptions, compare_scenes
@@ -247,11 +267,9 @@ def compare_command(
             fit=FitSettings(count=samples, seed=seed))
     except ValueError as exc:  # an unknown model or mode name, inconsistent options
         raise usage_error(exc, "--models / --modes / the selection options") from None
-    from common.cluster import cluster_client
-
     try:
         with (tqdm(desc="compare", unit="step") as bar, memory.limited(max_memory),
-              cluster_client(workers, cluster) as client):
+              cluster_session(workers, cluster, cluster_timeout) as client):
             def step(label):
                 bar.set_postfix_str(label[-60:])
                 bar.update()
@@ -285,31 +303,39 @@ def fit_image_command(
     light: Annotated[list[str] | None, Opt(help="light prim path whose intensity scale is "
                                                 "fitted too (repeatable)")] = None,
     mode: Annotated[str, Opt(help="direct, direct+shadows or path")] = "path",
-    spp: Annotated[int, Opt(help="samples per pixel of every evaluation")] = 16,
-    max_depth: Annotated[int, Opt(help="path mode: longest light path")] = 3,
+    spp: Annotated[int, Opt(min=1, help="samples per pixel of every evaluation")] = 16,
+    max_depth: Annotated[int, Opt(help="path mode: longest light path (-1 unbounded)",
+                                  callback=_max_depth)] = 3,
     loss: Annotated[str, Opt(help="rel, log or l2")] = "rel",
     seed: Annotated[int, Opt(help="random seed of the solve (fixed within it)")] = 0,
-    max_steps: Annotated[int, Opt(help="Levenberg-Marquardt steps per round")] = 50,
-    rounds: Annotated[int, Opt(help="most solves, each sampling from the last optimum")] = 3,
-    check_spp: Annotated[int | None, Opt(help="samples per pixel of each check batch at "
+    max_steps: Annotated[int, Opt(min=1, help="Levenberg-Marquardt steps per round")] = 50,
+    rounds: Annotated[int, Opt(min=1, help="most solves, each sampling from the last "
+                                           "optimum")] = 3,
+    check_spp: Annotated[int | None, Opt(min=1, help="samples per pixel of each check batch at "
                                                "fresh seeds (default 4 x --spp)")] = None,
     mask: Annotated[Path | None, Opt(help="mask image of the target's size: fit where it is "
                                           "brighter than half")] = None,
     mask_material: Annotated[list[str] | None, Opt(help="fit only the pixels of this material "
                                                         "(repeatable)")] = None,
-    exposure: Annotated[float, Opt(help="PNG/JPEG target: the stops it was shown at")] = 0.0,
-    width: Annotated[int | None, Opt(help="image width (the target's; required size)")] = None,
-    height: Annotated[int | None, Opt(help="image height (the target's)")] = None,
-    target_spp: Annotated[int, Opt(help="--target mitsuba: its samples per pixel")] = 1024,
+    exposure: Annotated[float, Opt(help="PNG/JPEG target: the stops it was shown at",
+                                   callback=finite)] = 0.0,
+    width: Annotated[int | None, Opt(min=1, help="image width (the target's; required "
+                                                 "size)")] = None,
+    height: Annotated[int | None, Opt(min=1, help="image height (the target's)")] = None,
+    target_spp: Annotated[int, Opt(min=1, help="--target mitsuba: its samples per "
+                                               "pixel")] = 1024,
     usd: Annotated[Path | None, Opt(help="write the fitted scene as a USD layer")] = None,
     report: Annotated[Path | None, Opt(help="report directory (images, tables, JSON)")] = None,
     gonio: Annotated[bool, Opt(help="report: compare with gonioreflectometer fits and the "
                                     "ground truths")] = True,
-    time: Annotated[float | None, Opt(help="USD time code to read the stage at")] = None,
+    time: Annotated[float | None, Opt(help="USD time code to read the stage at",
+                                      callback=finite)] = None,
     camera: Annotated[str | None, Opt(help="prim path of the camera to use")] = None,
     progress: Annotated[bool, Opt(help="show a progress bar")] = True,
+    max_memory: MaxMemory = None,
     workers: Workers = None,
     cluster: Cluster = None,
+    cluster_timeout: ClusterTimeout = DEFAULT_TIMEOUT_S,
 ):
     """Fit material parameters (and light intensities) so that the scene's render matches a
     target image; write the fits, the fitted render and its difference from the target.
@@ -317,18 +343,19 @@ def fit_image_command(
     a Dask cluster (the solve is one joint program and runs here)."""
     _choice(mode, FIT_MODE_NAMES, "--mode")
     _choice(loss, IMAGE_LOSS_NAMES, "--loss")
+    _models(model)
     check_cluster(workers, cluster)
-    from common.outputs import OutputPathError, check_outputs
+    from common.outputs import OutputPathError
 
-    inputs = [scene, mask] + ([] if target == "mitsuba" else [Path(target)])
+    from renderer.inverse.workflow import check_fit_image_paths
+
     try:
-        check_outputs({"--output": output, "--usd": usd}, [p for p in inputs if p],
-                      directories={"--report": report})
+        check_fit_image_paths(scene, target, output, mask=mask, usd=usd, report=report)
     except OutputPathError as exc:
         raise usage_error(exc, "--output / --usd / --report") from None
     from tqdm.auto import tqdm
 
-    from common.cluster import cluster_client
+    from common import memory
     from renderer.inverse.solve import ImageFitOptions
     from renderer.inverse.workflow import fit_image_file
 
@@ -340,7 +367,8 @@ def fit_image_command(
         raise usage_error(exc, "the fit options") from None
     try:
         with (tqdm(desc="fit-image", unit="evaluation", disable=not progress) as bar,
-              cluster_client(workers, cluster) as client):
+              memory.limited(max_memory),
+              cluster_session(workers, cluster, cluster_timeout) as client):
             done = fit_image_file(
                 scene, target, material, model, output, lights=light or (), options=options,
                 exposure=exposure, width=width, height=height, target_spp=target_spp,

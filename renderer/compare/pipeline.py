@@ -41,7 +41,9 @@ and the results are the same wherever the units ran.
 A failing item (a material's fit, a render) is recorded with its error and the rest goes
 on. `compare_scenes` writes `results.json` (strict JSON: a non-finite number is `null`, and
 `nonfinite` records where it was, as in `common.strict_json`),
-`report.html` and the EXR files into the output directory.
+`report.html` and the EXR files into the output directory, each scene's files in a folder
+of its own (`scene_folders`: the file's stem, or, for scenes of one file name in different
+folders, a name from the path).
 """
 
 from __future__ import annotations
@@ -390,13 +392,42 @@ def _costs(candidates, truth_models) -> tuple[dict, dict]:
     return per_model, per_truth
 
 
+def scene_folders(paths: Sequence) -> list[str]:
+    """The output folder of each scene, distinct: its file's stem (`duo`), or where two
+    scenes share a stem, the stem after as many of its parent folders as tell them apart
+    (`a/duo.usda`, `b/duo.usda`: `a-duo`, `b-duo`), numbered where nothing does (the same
+    file named twice: `duo`, `duo-2`)."""
+    paths = [Path(p).absolute() for p in paths]
+    stems = [p.stem for p in paths]
+    names = []
+    for path, stem in zip(paths, stems, strict=True):
+        name = stem
+        if stems.count(stem) > 1:
+            clash = [q for q in paths if q.stem == stem]
+            parents = path.parent.parts
+            for depth in range(1, len(parents) + 1):
+                tail = ["-".join(q.parent.parts[-depth:]) for q in clash]
+                if len(set(tail)) == len(tail) or depth == len(parents):
+                    name = "-".join([*parents[-depth:], stem]).lstrip("/-") or stem
+                    break
+        names.append(name)
+    folders = []
+    for name in names:
+        folder, k = name, 2
+        while folder in folders:
+            folder, k = f"{name}-{k}", k + 1
+        folders.append(folder)
+    return folders
+
+
 def compare_scene(path, options: CompareOptions, out_dir, cache_dir,
                   progress: Callable[[str], None] | None = None, *,
-                  runner: Runner | None = None) -> SceneResult:
-    """Run the whole comparison for one scene (module docstring); `runner`: where its units
-    of work run (default: this process)."""
+                  runner: Runner | None = None, folder: str | None = None) -> SceneResult:
+    """Run the whole comparison for one scene (module docstring), writing into
+    `out_dir/folder` (default: the file's stem); `runner`: where its units of work run
+    (default: this process)."""
     path = Path(path)
-    out = Path(out_dir) / path.stem
+    out = Path(out_dir) / (folder or path.stem)
     out.mkdir(parents=True, exist_ok=True)
     cache = Cache(cache_dir)
 
@@ -584,13 +615,12 @@ def compare_scenes(paths: Sequence, options: CompareOptions, out_dir,
     cache_dir = Path(cache_dir) if cache_dir else out_dir / "cache"
     runner = Runner(client, retries=retries, progress=unit_progress)
     scenes = []
-    for p in paths:
+    for p, folder in zip(paths, scene_folders(paths), strict=True):
         try:
             scenes.append(compare_scene(p, options, out_dir, cache_dir, progress,
-                                        runner=runner))
-        except Exception as exc:  # the rest of the batch goes on
-            traceback.print_exc()
-            scenes.append(SceneResult(str(p), errors=[f"{type(exc).__name__}: {exc}"]))
+                                        runner=runner, folder=folder))
+        except Exception as exc:  # noqa: BLE001 - recorded with its message; the rest goes on
+            scenes.append(SceneResult(str(p), errors=[f"{p}: {type(exc).__name__}: {exc}"]))
     nonfinite: dict = {}
     results = strict({"options": dataclasses.asdict(options),
                       "scenes": [s.to_dict() for s in scenes]}, "", nonfinite)

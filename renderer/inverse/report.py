@@ -35,6 +35,12 @@ from renderer.inverse.comparison import MaterialComparison
 from renderer.inverse.solve import ImageFit
 from renderer.inverse.targets import Target
 
+REPORT_FILES = ("target.exr", "target.png", "start.png", "fitted.exr", "fitted.png",
+                "difference.exr", "difference.png", "mask.png", "report.json", "report.md")
+"""Every file `write_report` may write into its directory (the table above)."""
+CACHE_DIRECTORY = "cache"
+"""The report directory's folder of cached gonioreflectometer fits (`renderer.inverse.comparison`)."""
+
 DIFFERENCE_RANGE = 0.25
 """The difference image saturates at this fraction of the target's 99th percentile."""
 

@@ -111,6 +111,8 @@ class ImageFitOptions:
         if self.check_batches < 3:
             raise ValueError(f"check_batches must be at least 3 (the error's uncertainty comes "
                              f"from them), got {self.check_batches}")
+        if self.check_spp is not None and self.check_spp < 1:
+            raise ValueError(f"check_spp must be a positive integer, got {self.check_spp}")
         if self.check_spp is not None and self.check_spp % self.spp:
             raise ValueError(f"check_spp = {self.check_spp} must be a multiple of spp = "
                              f"{self.spp}")

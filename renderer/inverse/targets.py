@@ -3,11 +3,19 @@
 **Targets** (`Target`: linear RGB radiance `(H, W, 3)`, W·sr⁻¹·m⁻², and which pixels
 measure something):
 
-- OpenEXR (`.exr`): linear radiance as it is (`common.exr.read_exr`; every pixel valid).
-- PNG and JPEG (`.png`, `.jpg`, `.jpeg`): 8-bit sRGB, decoded by the sRGB transfer
-  function (`common.image.srgb_decode`) and divided by `2^exposure`, the inverse of the
-  previews `brdf-scene render` writes at `--exposure`. A pixel with a channel at 255 was
-  clipped and says only "at least this bright": it is left out of the fit (`valid`).
+- OpenEXR (`.exr`): linear radiance as it is (`common.exr.read_exr`). A pixel with a
+  negative channel measures no radiance: it is left out of the fit (`valid`).
+- PNG and JPEG (`.png`, `.jpg`, `.jpeg`): sRGB at the file's own bit depth (8 or 16 bits,
+  grey or colour; read by `renderer.textures.images.read_texture`, which refuses an image
+  whose decoded size exceeds the memory limit before decoding it), decoded by the sRGB
+  transfer function (`common.image.srgb_decode`) and divided by `2^exposure`, the inverse
+  of the previews `brdf-scene render` writes at `--exposure`. A pixel with a channel at full
+  scale (255, 65535) was clipped and says only "at least this bright": it is left out of
+  the fit (`valid`). An exposure that takes the values outside float32's range is refused.
+
+**Signal** (`check_signal`): a fit needs some pixel inside the mask that is valid and
+brighter than black; a target without one (all negative, all black, all clipped, or masked
+out) is refused with what its pixels are, since any "fit" to it would be meaningless.
 - Mitsuba's render of the scene with its ground truths (`mitsuba_target`): a different
   renderer, with its own noise (`renderer.reference.scene.render_reference`; mode `direct`
   maps to Mitsuba's `direct`, which always traces shadows, `path` to `path` at the same
@@ -35,13 +43,12 @@ from pathlib import Path
 
 import jax
 import numpy as np
-from PIL import Image
-
 from common.exr import read_exr
 from common.image import srgb_decode
 from renderer import trace
 from renderer.inverse.problem import find_material
 from renderer.scene import Camera, Scene
+from renderer.textures.images import TextureFileError, read_texture
 from renderer.trace.camera import generate_rays
 
 SRGB_SUFFIXES = (".png", ".jpg", ".jpeg")
@@ -66,9 +73,10 @@ class Target:
         return int(self.image.shape[0])
 
 
-def _read_8bit(path: Path) -> np.ndarray:
-    with Image.open(path) as image:
-        return np.asarray(image.convert("RGB"), dtype=np.uint8)
+def _read_rgb(path: Path) -> np.ndarray:
+    """`(H, W, 3)` float32 values of an image file as stored (PNG, JPEG: in [0, 1] of full
+    scale at the file's bit depth; grey as three equal channels; alpha dropped)."""
+    return read_texture(path, "raw").texels[..., :3]
 
 
 def _image_file(path: str | os.PathLike, role: str) -> tuple[Path, str]:
@@ -91,13 +99,17 @@ def read_target(path: str | os.PathLike, *, exposure: float = 0.0) -> Target:
     try:
         if suffix == ".exr":
             image = read_exr(path).rgb
-            valid = np.ones(image.shape[:2], bool)
+            valid = np.all(image >= 0, axis=-1)
         else:
-            pixels = _read_8bit(path)
-            image = srgb_decode(pixels / 255.0) / 2.0**exposure
-            valid = np.all(pixels < 255, axis=-1)
-    except (OSError, KeyError) as exc:
+            pixels = _read_rgb(path)
+            with np.errstate(all="ignore"):  # refused below, naming the exposure
+                image = srgb_decode(pixels) / np.exp2(np.float64(exposure))
+            valid = np.all(pixels < 1.0, axis=-1)
+    except (OSError, KeyError, TextureFileError) as exc:
         raise ValueError(f"{path}: cannot read the target image ({exc})") from None
+    if suffix != ".exr" and not np.all(np.abs(image) <= np.finfo(np.float32).max):
+        raise ValueError(f"{path}: exposure {exposure:g} stops takes the target's values "
+                         "past float32's range")
     image = np.asarray(image, np.float32)
     bad = ~np.isfinite(image)
     if bad.any():
@@ -105,6 +117,21 @@ def read_target(path: str | os.PathLike, *, exposure: float = 0.0) -> Target:
         raise ValueError(f"{path}: {int(bad.sum())} non-finite values in the target (first "
                          f"at row {row}, column {col})")
     return Target(image, valid, str(path))
+
+
+def check_signal(target: Target, weight) -> None:
+    """`ValueError` naming the target when no pixel of positive `weight` (the mask) is valid
+    and brighter than black (module docstring), with what its pixels are."""
+    inside = np.asarray(weight) > 0
+    bright = np.any(target.image > 0, axis=-1)
+    if np.any(inside & target.valid & bright):
+        return
+    n = int(inside.sum())
+    raise ValueError(
+        f"{target.source}: the target carries no usable signal: of the {n} pixels inside the "
+        f"mask, {int((inside & ~target.valid).sum())} are not valid (clipped, or negative "
+        f"radiance) and {int((inside & target.valid & ~bright).sum())} are black; a fit to "
+        "it would be meaningless")
 
 
 def camera_aspect(camera: Camera) -> float:
@@ -145,7 +172,10 @@ def read_mask(path: str | os.PathLike, target: Target) -> np.ndarray:
     """The mask in the image file `path` as weights `(H, W)` (module docstring);
     `ValueError` when its size differs from the target's."""
     path, suffix = _image_file(path, "mask")
-    values = read_exr(path).rgb if suffix == ".exr" else _read_8bit(path) / 255.0
+    try:
+        values = read_exr(path).rgb if suffix == ".exr" else _read_rgb(path)
+    except (OSError, KeyError, TextureFileError) as exc:
+        raise ValueError(f"{path}: cannot read the mask image ({exc})") from None
     if values.shape[:2] != target.image.shape[:2]:
         raise ValueError(f"{path}: the mask is {values.shape[1]}×{values.shape[0]} pixels, "
                          f"the target {target.width}×{target.height}")

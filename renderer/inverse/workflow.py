@@ -10,11 +10,17 @@ done = fit_image_file("scenes/sphere-trio.usda", "mitsuba",
 print("\\n".join(done.lines))
 ```
 
-Steps: load the stage; check the unknowns (`renderer.inverse.problem.Unknowns.of`) before
-anything slow; read the target (an image file, or `"mitsuba"`: Mitsuba's render of the
-scene's ground truths at `target_spp`, size `width × height`, default 128 pixels wide at the
-camera's aspect) and check its size; build the mask (an image, material regions, or both:
-their product); fit (`renderer.inverse.solve.fit_image`); write the `FitResult`s as
+Steps: check every output path against every input (`check_fit_image_paths`: the derived
+`<stem>.fitted.exr`, `<stem>.difference.exr` and the report's files included) before
+anything is read; load the stage; check the unknowns (`renderer.inverse.problem.Unknowns.of`)
+before anything slow; refuse an image target on a stage without a usable camera (the
+framing camera a render falls back to is not the one the image was taken through); refuse a
+fit whose memory estimate (`fit_bytes`) exceeds the limit (`common.memory`, `--max-memory`);
+read the target (an image file, or `"mitsuba"`: Mitsuba's render of the scene's ground
+truths at `target_spp`, size `width × height`, default 128 pixels wide at the camera's
+aspect) and check its size; build the mask (an image, material regions, or both: their
+product) and refuse a target without usable signal inside it
+(`renderer.inverse.targets.check_signal`); fit (`renderer.inverse.solve.fit_image`); write the `FitResult`s as
 `fitting.save_results` does (`output`), the fitted render at fresh seeds beside it
 (`<stem>.fitted.exr`) and its difference from the target (`<stem>.difference.exr`, fitted
 minus target); optionally the fitted scene as a USD layer (`usd`,
@@ -33,7 +39,9 @@ from pathlib import Path
 import jax
 import numpy as np
 
+from common import memory
 from common.exr import write_exr
+from common.outputs import check_outputs
 from common.units import Runner
 from fitting.result import save_results
 from renderer import trace
@@ -41,6 +49,7 @@ from renderer.inverse.problem import Unknowns
 from renderer.inverse.solve import ImageFit, ImageFitOptions, fit_image
 from renderer.inverse.targets import (
     camera_aspect,
+    check_signal,
     check_target,
     material_mask,
     mitsuba_target,
@@ -62,13 +71,88 @@ class FitImageReport:
     lines: tuple[str, ...]
 
 
-def _target(target, scene, options: ImageFitOptions, *, exposure, width, height, target_spp):
-    if str(target) != MITSUBA_TARGET:
-        return read_target(target, exposure=exposure)
+def output_paths(output: str | os.PathLike, *, usd: str | os.PathLike | None = None,
+                 report: str | os.PathLike | None = None) -> dict[str, Path]:
+    """Every file `fit_image_file` writes, by the option it comes from: the results
+    (`--output`), the fitted render and the difference beside them, the USD layer (`--usd`)
+    and each file of the report directory (`--report`, `renderer.inverse.report.REPORT_FILES`),
+    for `common.outputs.check_outputs`."""
+    from renderer.inverse.report import REPORT_FILES
+
+    output = Path(output)
+    paths = {"--output": output}
+    if output.name:  # "." or "/": a directory, which check_outputs refuses
+        paths["--output (fitted render)"] = fitted_path(output)
+        paths["--output (difference)"] = difference_path(output)
+    if usd is not None:
+        paths["--usd"] = Path(usd)
+    if report is not None:
+        paths.update({f"--report ({name})": Path(report) / name for name in REPORT_FILES})
+    return paths
+
+
+def check_fit_image_paths(scene_path, target, output, *, mask=None, usd=None,
+                          report=None) -> None:
+    """`common.outputs.check_outputs` of every file `fit_image_file` writes (`output_paths`,
+    and the report's cache folder, which no input may lie in) against every file it reads
+    (the stage, the target unless it is `"mitsuba"`, the mask): `OutputPathError`."""
+    from renderer.inverse.report import CACHE_DIRECTORY
+
+    inputs = [scene_path, mask] + ([] if str(target) == MITSUBA_TARGET else [target])
+    owned = {"--report (cache)": Path(report) / CACHE_DIRECTORY} if report is not None else {}
+    check_outputs(output_paths(output, usd=usd, report=report),
+                  [p for p in inputs if p is not None],
+                  directories={"--report": report}, owned=owned)
+
+
+def fitted_path(output: Path) -> Path:
+    """The fitted render beside the results file `output`: `<stem>.fitted.exr`."""
+    return output.with_name(f"{output.stem}.fitted.exr")
+
+
+def difference_path(output: Path) -> Path:
+    """The difference image beside the results file `output`: `<stem>.difference.exr`."""
+    return output.with_name(f"{output.stem}.difference.exr")
+
+
+FIT_PIXEL_BYTES = 64
+"""Memory of an image fit per pixel besides its renders (`fit_bytes`): the target, its
+valid pixels and weights, the fitted render and its difference (float32 RGB each)."""
+CHECK_PIXEL_BYTES = 12
+"""Per pixel and check batch: the batch's float32 RGB image, kept until they are scored."""
+TANGENT_PIXEL_BYTES = 24
+"""Per pixel and unknown: the forward-mode tangent of the pixel's radiance and the residual
+rows of the Jacobian (float32 RGB each)."""
+MITSUBA_PIXEL_BYTES = 64
+"""Per pixel of a Mitsuba target: its film (RGBA and weight, float32), the float64 sum of
+the passes and the float32 result."""
+
+
+def fit_bytes(scene, width: int, height: int, unknowns: int, options: ImageFitOptions) -> float:
+    """Estimated peak memory of an image fit of `width × height` pixels and `unknowns`
+    parameters (the constants above, and `renderer.rendering.render_bytes` of one of its
+    renders): coarse, to refuse hopeless sizes before any work (`common.memory`)."""
+    from renderer.rendering import render_bytes
+
+    pixels = float(width) * height
+    per_pixel = (FIT_PIXEL_BYTES + CHECK_PIXEL_BYTES * options.check_batches
+                 + TANGENT_PIXEL_BYTES * (unknowns + 1))
+    render = options.render(width, height, spp=options.spp, seed=options.seed,
+                            chunk_samples=options.chunk_samples)
+    return pixels * per_pixel + render_bytes(scene, render)
+
+
+def _mitsuba_size(scene, width: int | None, height: int | None) -> tuple[int, int]:
+    """The size of a Mitsuba target: as asked, else at the camera's aspect, 128 wide."""
     aspect = camera_aspect(scene.camera)
     width = width or (round(height * aspect) if height else DEFAULT_WIDTH)
-    height = height or max(round(width / aspect), 1)
-    return mitsuba_target(scene, width, height, spp=target_spp, mode=options.mode,
+    return width, height or max(round(width / aspect), 1)
+
+
+def _target(target, scene, options: ImageFitOptions, *, size, target_spp, exposure):
+    if size is None:
+        return read_target(target, exposure=exposure)
+    return mitsuba_target(scene, *size, spp=target_spp, mode=options.mode,
                           max_depth=options.max_depth, seed=options.seed)
 
 
@@ -101,14 +185,27 @@ def fit_image_file(
     `client`: a `distributed.Client` on which the units of work run (the check renders, the
     report's gonioreflectometer fits and check renders; the solve itself is one joint
     program and runs here); None: this process."""
+    check_fit_image_paths(scene_path, target, output, mask=mask, usd=usd, report=report)
     options = options or ImageFitOptions()
     runner = Runner(client)
     loaded = load_stage(scene_path, time=time_code, camera=camera)
     scene = loaded.scene
-    Unknowns.of(scene, materials, models, lights)  # bad unknowns fail before the target
-    tgt = _target(target, scene, options, exposure=exposure, width=width, height=height,
-                  target_spp=target_spp)
+    unknowns = Unknowns.of(scene, materials, models, lights)  # bad ones fail before the target
+    if str(target) != MITSUBA_TARGET and scene.info.camera_path is None:
+        raise ValueError(
+            f"{scene_path}: no camera could be used ({'; '.join(loaded.warnings) or 'none'}); "
+            "a target image was taken through a camera, and the fit must render the same "
+            "view: add a UsdGeom.Camera to the stage or name one with --camera")
+    size = _mitsuba_size(scene, width, height) if str(target) == MITSUBA_TARGET else None
+    if size is not None:
+        memory.check(fit_bytes(scene, *size, unknowns.size, options)
+                     + float(size[0]) * size[1] * MITSUBA_PIXEL_BYTES,
+                     f"the image fit of {size[0]}×{size[1]} pixels")
+    tgt = _target(target, scene, options, size=size, target_spp=target_spp,
+                  exposure=exposure)
     check_target(tgt, scene.camera, width=width, height=height)
+    memory.check(fit_bytes(scene, tgt.width, tgt.height, unknowns.size, options),
+                 f"the image fit of {tgt.width}×{tgt.height} pixels")
     tree = jax.block_until_ready(trace.build(scene.geometry))
     weight = np.ones((tgt.height, tgt.width), np.float32)
     if mask is not None:
@@ -116,17 +213,17 @@ def fit_image_file(
     if mask_materials:
         weight = weight * material_mask(scene, mask_materials, tgt.width, tgt.height,
                                         seed=options.seed, tree=tree)
+    check_signal(tgt, weight * tgt.valid)
     fit = fit_image(scene, tgt, materials, models, lights=lights, mask=weight,
                     options=options, tree=tree, progress=progress, runner=runner)
     output = Path(output)
     output.parent.mkdir(parents=True, exist_ok=True)
     save_results(list(fit.results.values()), output)
-    fitted_path = output.with_name(f"{output.stem}.fitted.exr")
-    difference_path = output.with_name(f"{output.stem}.difference.exr")
-    write_exr(fitted_path, fit.check.image, None, {"scene": str(scene_path),
-                                                   "spp": str(fit.check.spp)})
-    write_exr(difference_path, fit.check.image - tgt.image)
-    files = [output, fitted_path, difference_path]
+    fitted, difference = fitted_path(output), difference_path(output)
+    write_exr(fitted, fit.check.image, None, {"scene": str(scene_path),
+                                              "spp": str(fit.check.spp)})
+    write_exr(difference, fit.check.image - tgt.image)
+    files = [output, fitted, difference]
     if usd is not None:
         from renderer.inverse.layer import write_fitted_layer
 
@@ -157,12 +254,12 @@ def _write_report(fit: ImageFit, target, scene, directory: Path, *, gonio: bool,
     carry ground truths, and the scene at the fit's start."""
     from renderer.inverse.comparison import compare_fits
     from renderer.inverse.problem import with_unknowns
-    from renderer.inverse.report import write_report
+    from renderer.inverse.report import CACHE_DIRECTORY, write_report
     from renderer.rendering import render
 
     comparison = None
     if gonio and any(scene.materials[r].mitsuba is not None for r in fit.unknowns.rows):
-        comparison = compare_fits(fit, target, cache_dir=directory / "cache", tree=tree,
+        comparison = compare_fits(fit, target, cache_dir=directory / CACHE_DIRECTORY, tree=tree,
                                   runner=runner)
     y0 = fit.unknowns.initial()
     start = with_unknowns(scene, fit.unknowns, fit.unknowns.models(y0))

@@ -317,7 +317,15 @@ def render_reference(scene: Scene, width: int, height: int, spp: int, *,
       is the mean of the passes.
 
     **Returns:** a `ReferenceResult`.
+
+    **Raises:** `ValueError` for `spp < 1`, or an image of more pixels than `pass_samples`
+    (a pass renders at least one sample of every pixel).
     """
+    if spp < 1:
+        raise ValueError(f"Mitsuba reference: spp must be at least 1, got {spp}")
+    if width * height > pass_samples:
+        raise ValueError(f"Mitsuba reference: {width}×{height} pixels are more than one pass "
+                         f"takes ({pass_samples} samples, one per pixel at least)")
     passes = 1
     while width * height * spp // passes > pass_samples or spp % passes:
         passes += 1

@@ -14,6 +14,12 @@ when the file is tagged sRGB (8- and 16-bit PNG and JPEG are) and has three or f
 **Channels** (UsdUVTexture): one channel `c` gives `rgb = c, a = 1`; two give `rgb = c0,
 a = c1`; three give `rgb, a = 1`; four are `rgba`.
 
+**Memory.** Before a file is decoded, its header (OpenImageIO's `ImageInput.spec`: size and
+channels) gives the bytes decoding will take (`decode_bytes`), and `read_texture` refuses
+(`common.memory.MemoryLimitError`, naming the file, its size and the limit: the memory
+available, or `--max-memory`) a texture that does not fit beside the textures already held
+(`held`). Texels are decoded to float32, the precision the renderer uses.
+
 **Layout**: `texels (H, W, 4)` with row 0 at the top of the image, which is `t = 1` of the
 texture coordinates (`renderer.textures` does the flip); `wrap` holds the file's own wrap
 modes where it states them (OpenImageIO's `wrapmodes`, e.g. in TIFF and `.tx` files), for
@@ -27,9 +33,19 @@ import os
 
 import numpy as np
 
+from common import memory
 from common.exr import read_exr
 
 COLOR_SPACES = ("auto", "raw", "sRGB")
+FILE_CHANNEL_BYTES = 8
+"""Per texel and channel of the file while it decodes: the reader's own buffer of the stored
+values (up to 4 bytes) and OpenImageIO's float32 copy of them."""
+TEXEL_BYTES = 16 + 36
+"""Per texel of the decoded texture: the float32 RGBA result, and for an sRGB file the float32
+RGB buffers of OpenImageIO's colour conversion (its source, result and copy back)."""
+HELD_COPIES = 3
+"""Copies of a decoded texture a scene holds until it renders: the decoded image, the
+concatenation of every image (`renderer.textures.evaluation`) and its copy on the device."""
 _FILE_WRAPS = {"black": "black", "clamp": "clamp", "periodic": "repeat", "mirror": "mirror"}
 
 
@@ -98,17 +114,44 @@ def _read_oiio(path: str):
     return pixels, tagged, (wrap[0], wrap[1] if wrap[1] else wrap[0])
 
 
-def read_texture(path, color_space: str = "auto") -> TextureImage:
-    """Read and decode one texture file (module docstring).
+def image_header(path: str) -> tuple[int, int, int]:
+    """`(width, height, channels)` of an image file, from its header alone (OpenImageIO);
+    `TextureFileError` naming the file when it cannot be opened."""
+    import OpenImageIO as oiio
+
+    inp = oiio.ImageInput.open(path)
+    if inp is None:
+        raise TextureFileError(f"{path}: {oiio.geterror().strip() or 'cannot be opened'}")
+    try:
+        spec = inp.spec()
+        return spec.width, spec.height, spec.nchannels
+    finally:
+        inp.close()
+
+
+def decode_bytes(width: int, height: int, channels: int) -> float:
+    """Estimated peak bytes of decoding a `width × height` file of `channels` channels (the
+    constants above)."""
+    return float(width) * height * (FILE_CHANNEL_BYTES * channels + TEXEL_BYTES)
+
+
+def read_texture(path, color_space: str = "auto", *, held: float = 0.0) -> TextureImage:
+    """Read and decode one texture file (module docstring); `held`: bytes already held by
+    other textures, which this one must fit beside.
 
     **Raises:** `TextureFileError` naming the file for a missing, unreadable or empty file
-    or a file of more than four channels; `ValueError` for an unknown `color_space`.
+    or a file of more than four channels; `common.memory.MemoryLimitError` naming it when
+    decoding it would exceed the memory limit; `ValueError` for an unknown `color_space`.
     """
     if color_space not in COLOR_SPACES:
         raise ValueError(f"sourceColorSpace {color_space!r} is not one of {COLOR_SPACES}")
     path = os.fspath(path)
     if not os.path.isfile(path):
         raise TextureFileError(f"{path}: no such file")
+    width, height, channels = image_header(path)
+    already = f", beside {memory.format_size(held)} of textures read before" if held else ""
+    memory.check(held + decode_bytes(width, height, channels),
+                 f"the texture {path} ({width}×{height} pixels, {channels} channels{already})")
     if path.lower().endswith(".exr"):
         try:
             pixels, tagged, wrap = read_exr(path).rgb, False, (None, None)

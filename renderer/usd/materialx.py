@@ -23,7 +23,9 @@ points at a released one, and a changed `.mtlx` file is read again on the next `
 
 A document that cannot be read is named in a warning and its references stay unresolved
 (the materials fall back to `displayColor`); a document that MaterialX's `validate()`
-rejects is still translated, with its message in a warning.
+rejects is still translated, with its message in a warning; an input whose value does not
+parse as its type (`value="red"` on a float) is left unset (its default applies) and named
+in a warning with the document and the input's element path.
 """
 
 from __future__ import annotations
@@ -38,7 +40,8 @@ from renderer.usd.util import WarningLog
 
 MTLX_SUFFIX = ".mtlx"
 
-_TRANSLATED: dict[str, tuple[float, Sdf.Layer]] = {}  # .mtlx path -> (mtime, layer)
+_TRANSLATED: dict[str, tuple[float, Sdf.Layer, tuple[str, ...]]] = {}
+"""`.mtlx` path -> (mtime, translated layer, the inputs it could not translate)."""
 _ORIGIN: dict[str, str] = {}  # translated layer identifier -> .mtlx path
 
 
@@ -90,6 +93,7 @@ def _translation(path: str, referrer: str, log: WarningLog) -> Sdf.Layer | None:
         return None
     cached = _TRANSLATED.get(path)
     if cached is not None and cached[0] == mtime:
+        _report(path, cached[2], log)
         return cached[1]
     try:
         doc = mtlx.read_document(path)
@@ -100,7 +104,15 @@ def _translation(path: str, referrer: str, log: WarningLog) -> Sdf.Layer | None:
     if not ok:
         log.add(f"MaterialX document {Path(path).name} does not validate "
                 f"({message.splitlines()[0]}); read as it is", path)
-    layer = mtlx.document_layer(doc)
-    _TRANSLATED[path] = (mtime, layer)
+    problems: list[str] = []
+    layer = mtlx.document_layer(doc, problems=problems)
+    _TRANSLATED[path] = (mtime, layer, tuple(problems))
     _ORIGIN[layer.identifier] = path
+    _report(path, problems, log)
     return layer
+
+
+def _report(path: str, problems, log: WarningLog) -> None:
+    """One warning per input of the document `path` that could not be translated."""
+    for problem in problems:
+        log.add(f"MaterialX document {path}: {problem}", path)

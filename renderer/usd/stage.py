@@ -52,6 +52,7 @@ from typing import NamedTuple
 import numpy as np
 from pxr import Sdf, Tf, Usd, UsdGeom, UsdLux, UsdShade
 
+from common.memory import MemoryLimitError
 from renderer.scene import Geometry, Instances, MeshLights, Scene, StageInfo
 from renderer.usd import geometry as usd_geometry
 from renderer.usd import lights as usd_lights
@@ -206,6 +207,8 @@ class _Loader:
                     it.PruneChildren()
                 elif self._visit(prim):
                     it.PruneChildren()
+            except MemoryLimitError:  # work refused (a texture too large): the whole load
+                raise
             except Exception as exc:  # noqa: BLE001 - one bad prim must not stop the load
                 self.log.add(
                     f"prim could not be read ({type(exc).__name__}: {exc}); skipped", prim.GetPath()

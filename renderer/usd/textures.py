@@ -11,7 +11,13 @@
   `fallback` is used on gprims without it), through any chain of `UsdTransform2d` (`in`,
   then `scale`, `rotation` in degrees counter-clockwise, `translation`, applied in that
   order), or a constant.
-- Each node is read once per shader path, each image once per (file, colour space).
+- Each node is read once per shader path, each image once per (file, colour space): the
+  materials that use one file share its decoded texels.
+- **Memory**: each file's decoded size is estimated from its header before it is decoded,
+  beside the copies the scene will hold of the textures read before
+  (`renderer.textures.images.read_texture`); past the memory limit (the memory available, or
+  `--max-memory`), the stage is refused with `common.memory.MemoryLimitError` naming the
+  file.
 """
 
 from __future__ import annotations
@@ -24,7 +30,7 @@ import numpy as np
 from pxr import Ar, Sdf, UsdShade
 
 from renderer.textures import WRAPS, SceneTextures, TextureNode
-from renderer.textures.images import TextureFileError, read_texture
+from renderer.textures.images import HELD_COPIES, TextureFileError, read_texture
 
 OUTPUT_CHANNELS = {"r": (0,), "g": (1,), "b": (2,), "a": (3,), "rgb": (0, 1, 2)}
 """The channels of each `UsdUVTexture` output."""
@@ -32,11 +38,12 @@ _DEFAULTS = {"scale": (1.0, 1.0, 1.0, 1.0), "bias": (0.0, 0.0, 0.0, 0.0),
              "fallback": (0.0, 0.0, 0.0, 1.0)}
 
 
-def _decoded(file: str, space: str):
+def _decoded(file: str, space: str, held: float):
     """`read_texture` of a file, or of one inside a package (`a.usdz[b.png]`: its bytes,
-    through USD's resolver, in a temporary file of the same name)."""
+    through USD's resolver, in a temporary file of the same name), beside `held` bytes of
+    textures."""
     if not (file.endswith("]") and "[" in file):
-        return read_texture(file, space)
+        return read_texture(file, space, held=held)
     asset = Ar.GetResolver().OpenAsset(Ar.ResolvedPath(file))
     if asset is None:
         raise TextureFileError(f"{file}: cannot be opened in its package")
@@ -44,7 +51,7 @@ def _decoded(file: str, space: str):
         local = os.path.join(folder, os.path.basename(file[file.rindex("[") + 1: -1]))
         with open(local, "wb") as out:
             out.write(bytes(asset.GetBuffer()))
-        return read_texture(local, space)
+        return read_texture(local, space, held=held)
 
 
 def _transform2d(scale, rotation_degrees, translation) -> np.ndarray:
@@ -124,7 +131,8 @@ class TextureReader:
                     self.log.add(f"sourceColorSpace {space!r} is not one of auto, raw, sRGB; "
                                  "auto used", shader.GetPath())
                     space = "auto"
-                decoded = _decoded(file, space)
+                held = HELD_COPIES * sum(float(im.nbytes) for im in self.images)
+                decoded = _decoded(file, space, held)
                 self._image_of[key] = (len(self.images), decoded.wrap)
                 self.images.append(decoded.texels)
             except TextureFileError as exc:
