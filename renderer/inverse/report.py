@@ -12,6 +12,9 @@
 | `report.json` | the fits (`FitResult` dicts), light scales, losses, the check, the trajectory, the comparison with the gonioreflectometer and the truth, the options |
 | `report.md` | the same as tables, with the pictures |
 
+Every text of `report.md` that came from the user's files (the target's path, prim paths,
+flags, notes) is escaped (`common.markdown.escape`): no Markdown viewer renders it as HTML.
+
 Every PNG of the scene shares one exposure (`exposure` stops; default the one that puts the
 target's 99th percentile luminance at 0.8), so that they compare by eye.
 """
@@ -30,6 +33,7 @@ from PIL import Image
 from common.atomic import atomic_path
 from common.colour import LUMINANCE
 from common.exr import FILE_MODE, write_exr
+from common.markdown import escape
 from common.image import srgb_encode, write_png
 from renderer.inverse.comparison import MaterialComparison
 from renderer.inverse.solve import ImageFit
@@ -118,7 +122,7 @@ def report_markdown(data: dict, pictures: list[str]) -> str:
     lines = [
         "# Image fit",
         "",
-        f"Target: {data['target']} ({data['size'][0]}×{data['size'][1]}, "
+        f"Target: {escape(data['target'])} ({data['size'][0]}×{data['size'][1]}, "
         f"{data['pixels']} pixels fitted). Mode `{o['mode']}`, {o['spp']} spp, seed "
         f"{o['seed']}, max depth {o['max_depth']}, loss `{o['loss']}`.",
         "",
@@ -135,11 +139,12 @@ def report_markdown(data: dict, pictures: list[str]) -> str:
         "| --- | --- | --- | --- |",
     ]
     for name, r in data["fits"].items():
-        lines.append(f"| {name} | `{r['model']}` | {_with_sigma(r['params'], r['uncertainty'])} "
-                     f"| {'; '.join(r['flags']) or ''} |")
+        lines.append(f"| {escape(name)} | {escape(r['model'])} | "
+                     f"{_with_sigma(r['params'], r['uncertainty'])} "
+                     f"| {escape('; '.join(r['flags']))} |")
     if data["lights"]:
         lines += ["", "| light | intensity scale |", "| --- | --- |"]
-        lines += [f"| {p} | {v['scale']:.4g} ± {v['uncertainty']:.2g} |"
+        lines += [f"| {escape(p)} | {v['scale']:.4g} ± {v['uncertainty']:.2g} |"
                   for p, v in data["lights"].items()]
     if data["comparison"]:
         lines += ["", "## Against the gonioreflectometer and the truth", "",
@@ -153,11 +158,12 @@ def report_markdown(data: dict, pictures: list[str]) -> str:
                     continue
                 time_s = row["times"].get(label)
                 lines.append(
-                    f"| {row['material']} | {label} | {_with_sigma(row['params'][label], {})} "
+                    f"| {escape(row['material'])} | {label} | "
+                    f"{_with_sigma(row['params'][label], {})} "
                     f"| {'' if time_s is None else f'{time_s:.2f}'} | "
                     f"{_error(row['errors'][label]) if label in row['errors'] else ''} |")
             for note in row["notes"]:
-                lines.append(f"| {row['material']} | note | {note} | | |")
+                lines.append(f"| {escape(row['material'])} | note | {escape(note)} | | |")
     lines += ["", *(f"![{p}]({p})" for p in pictures), ""]
     return "\n".join(lines)
 

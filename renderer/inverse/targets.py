@@ -52,6 +52,7 @@ from renderer.textures.images import TextureFileError, read_texture
 from renderer.trace.camera import generate_rays
 
 SRGB_SUFFIXES = (".png", ".jpg", ".jpeg")
+_TINY = float(np.finfo(np.float32).tiny)
 TARGET_SUFFIXES = (".exr", *SRGB_SUFFIXES)
 
 
@@ -110,6 +111,9 @@ def read_target(path: str | os.PathLike, *, exposure: float = 0.0) -> Target:
     if suffix != ".exr" and not np.all(np.abs(image) <= np.finfo(np.float32).max):
         raise ValueError(f"{path}: exposure {exposure:g} stops takes the target's values "
                          "past float32's range")
+    if suffix != ".exr" and np.any(pixels > 0) and not np.any(image >= _TINY):
+        raise ValueError(f"{path}: exposure {exposure:g} stops takes every value of the "
+                         "target below float32's range")
     image = np.asarray(image, np.float32)
     bad = ~np.isfinite(image)
     if bad.any():

@@ -213,7 +213,7 @@ def fit_image_file(
     if mask_materials:
         weight = weight * material_mask(scene, mask_materials, tgt.width, tgt.height,
                                         seed=options.seed, tree=tree)
-    check_signal(tgt, weight * tgt.valid)
+    check_signal(tgt, weight)
     fit = fit_image(scene, tgt, materials, models, lights=lights, mask=weight,
                     options=options, tree=tree, progress=progress, runner=runner)
     output = Path(output)
