@@ -475,3 +475,88 @@ def test_cut_out_quad_agrees_with_mitsuba(scenes):
     scene = scenes["cutout"].scene
     assert load_scene(scene, SIZE, SIZE).warnings == ()
     assert_agrees(agreement(scene, 16, size=SIZE), "cutout")
+
+
+# ---------------------------------------------------------------------------------------
+# Memory: the header decides before the decoder runs
+# ---------------------------------------------------------------------------------------
+
+
+def header_only_png(path, width: int, height: int, padding: int = 0) -> None:
+    """A PNG whose header says `width × height` RGB pixels and whose data hold one row, then
+    `padding` zero bytes (OpenImageIO refuses a header that claims a thousand times its
+    file's size; the file of the hostile report was 1.1 MB): a file that a decoder could
+    only fail on, or run out of memory with."""
+    import struct
+    import zlib
+
+    def chunk(kind: bytes, data: bytes) -> bytes:
+        return (struct.pack(">I", len(data)) + kind + data
+                + struct.pack(">I", zlib.crc32(kind + data) & 0xFFFFFFFF))
+
+    ihdr = struct.pack(">IIBBBBB", width, height, 8, 2, 0, 0, 0)
+    row = zlib.compress(b"\x00" + b"\x80" * (3 * width))
+    path.write_bytes(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IDAT", row)
+                     + (chunk(b"IDAT", bytes(padding)) if padding else b"")
+                     + chunk(b"IEND", b""))
+
+
+def test_a_texture_past_the_memory_limit_is_refused_from_its_header(tmp_path):
+    """A 20,000² PNG of 1.1 MB is refused, naming the file, its size and the
+    limit, from its header alone: the same file of 64² pixels, under no limit, reaches the
+    decoder, which fails on the missing rows (so the refusal came before decoding)."""
+    from common import memory
+
+    big, small = tmp_path / "big.png", tmp_path / "small.png"
+    header_only_png(big, 20000, 20000, padding=1_100_000)
+    header_only_png(small, 64, 64)
+    with memory.limited(memory.parse_size("512M")), pytest.raises(
+            memory.MemoryLimitError, match=r"the texture .*big.png \(20000×20000 pixels, 3 "
+                                           r"channels\) needs about .*--max-memory"):
+        read_texture(big)
+    with pytest.raises(TextureFileError, match="small.png"):
+        read_texture(small)
+    with memory.limited(1024), pytest.raises(memory.MemoryLimitError, match="small.png"):
+        read_texture(small)
+    # the textures read before count: one that fits alone is refused beside them
+    with memory.limited(64 << 20), pytest.raises(memory.MemoryLimitError,
+                                                 match="beside 64 MiB of textures"):
+        read_texture(small, held=64 << 20)
+
+
+def test_render_refuses_a_huge_texture_under_max_memory(tmp_path):
+    """`brdf-scene render --max-memory 512M` of a stage whose texture decodes to more: exit
+    1, the file and the limit named, nothing written, the inputs unchanged."""
+    import hashlib
+
+    from typer.testing import CliRunner
+
+    from renderer.cli import app
+
+    header_only_png(tmp_path / "big.png", 20000, 20000, padding=1_100_000)
+    stage = write_stage(tmp_path, "huge", look("Tex", DIFFUSE.format(name="Tex"),
+                                               texture_shader("Image", "big.png")),
+                        quad("Quad", "Tex") + sun() + CAMERA)
+    inputs = [stage, tmp_path / "big.png"]
+    before = [hashlib.sha256(p.read_bytes()).hexdigest() for p in inputs]
+    r = CliRunner().invoke(app, ["render", str(stage), "-o", str(tmp_path / "out.exr"),
+                                 "--width", "8", "--height", "8", "--spp", "1",
+                                 "--max-memory", "512M", "--no-progress"])
+    text = " ".join(r.output.split())
+    assert r.exit_code == 1, r.output
+    assert "big.png" in text and "20000×20000" in text and "--max-memory" in text
+    assert not (tmp_path / "out.exr").exists() and not (tmp_path / "out.png").exists()
+    assert [hashlib.sha256(p.read_bytes()).hexdigest() for p in inputs] == before
+
+
+def test_materials_of_one_file_share_one_float32_image(tmp_path):
+    """Two materials reading one file hold one decoded copy of it, in float32."""
+    Image.fromarray(TEXELS).save(tmp_path / "checker.png")
+    looks = (look("A", DIFFUSE.format(name="A"), texture_shader("Image", "checker.png"))
+             + look("B", DIFFUSE.format(name="B"), texture_shader("Image", "checker.png")))
+    right = "[(1, -1, 0), (3, -1, 0), (3, 1, 0), (1, 1, 0)]"
+    stage = write_stage(tmp_path, "shared", looks,
+                        quad("Left", "A") + quad("Right", "B", right) + sun() + CAMERA)
+    textures = load_stage(stage).scene.textures
+    assert len(textures.nodes) == 2 and len(textures.images) == 1
+    assert textures.images[0].dtype == np.float32
