@@ -24,7 +24,6 @@ import math
 
 import numpy as np
 
-
 MAX_DEPTH = 64
 """The deepest nesting of lists and objects `loads` accepts (metadata needs a handful)."""
 

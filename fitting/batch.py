@@ -16,6 +16,7 @@ way, without stopping the others.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import math
 from collections.abc import Sequence
@@ -158,7 +159,7 @@ def _fit_groups(good: list[FileFits], models, solvers, loss, starts, seed, group
     found = {}
     for _, _, members, unit in jobs:
         cached = cache.load_text("fit-groups", unit.key,
-                                 lambda text, n=len(members): _read_group(text, n)) \
+                                 functools.partial(_read_group, files=len(members))) \
             if cache else None
         if cached is not None:
             found[unit.key] = cached

@@ -31,7 +31,6 @@ from typing import Annotated
 import typer
 
 from common import compilation_cache
-from common.cluster import DEFAULT_TIMEOUT_S
 from common.cli_options import (
     MAX_MEMORY_HELP,
     Cluster,
@@ -43,6 +42,7 @@ from common.cli_options import (
     non_negative_finite,
     usage_error,
 )
+from common.cluster import DEFAULT_TIMEOUT_S
 
 PLAN_NAMES = ("uniform", "gonio", "halfdiff", "specular")  # fitting.plans.PLANS
 MODE_NAMES = ("eval", "image")  # fitting.gonio.MODES

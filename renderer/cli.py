@@ -346,7 +346,6 @@ def fit_image_command(
     _models(model)
     check_cluster(workers, cluster)
     from common.outputs import OutputPathError
-
     from renderer.inverse.workflow import check_fit_image_paths
 
     try:

@@ -129,3 +129,34 @@ def rel_mse(test, reference):
     from renderer.statistics import metrics
 
     return metrics.rel_mse(test, reference, epsilon=metrics.REL_MSE_EPS)
+
+
+def digests(paths) -> dict[str, str]:
+    """The SHA-256 of each existing file of `paths` (and of each file below a directory), by
+    path: taken before and after a command, they show that no input changed."""
+    import hashlib
+
+    found = {}
+    for path in map(Path, paths):
+        for f in sorted(path.rglob("*")) if path.is_dir() else [path]:
+            if f.is_file():
+                found[str(f)] = hashlib.sha256(f.read_bytes()).hexdigest()
+    return found
+
+
+def plain_output(result) -> str:
+    """A CLI result's output as one line, without the boxes typer draws around errors (their
+    line breaks depend on the terminal width and the paths' lengths)."""
+    import re
+
+    return " ".join(re.sub("[│╭╮╰╯─]", " ", result.output).split())
+
+
+def says(result, *texts: str) -> bool:
+    """Whether a CLI result's output holds every one of `texts`, ignoring white space and
+    typer's boxes (which break long paths across lines wherever the width ends)."""
+    import re
+
+    squash = lambda text: re.sub(r"[\s│╭╮╰╯─]", "", text)  # noqa: E731
+    output = squash(result.output)
+    return all(squash(text) in output for text in texts)

@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 import json
-import re
 
 import numpy as np
 import pytest
+from conftest import plain_output
 from typer.testing import CliRunner
 
 from brdf import get_model
@@ -15,11 +15,6 @@ from fitting.cli import app
 from fitting.result import load_results
 
 runner = CliRunner()
-
-
-def _text(r) -> str:
-    """The output as one line, without the boxes typer draws around errors."""
-    return " ".join(re.sub("[│╭╮╰╯─]", " ", r.output).split())
 
 
 def _write_lambert(path, albedo):
@@ -32,7 +27,7 @@ def _write_lambert(path, albedo):
 def test_fit_command_writes_everything_and_reports_a_bad_file(tmp_path):
     _write_lambert(tmp_path / "red.npz", [0.8, 0.2, 0.1])
     _write_lambert(tmp_path / "grey.npz", [0.4, 0.4, 0.4])
-    (tmp_path / "broken.npz").write_text("not a samples file")
+    (tmp_path / "broken.npz").writeplain_output("not a samples file")
     out, report, usd = tmp_path / "fits.json", tmp_path / "report", tmp_path / "fitted.usda"
     r = runner.invoke(app, [
         "fit", str(tmp_path / "red.npz"), str(tmp_path / "broken.npz"), str(tmp_path / "grey.npz"),
@@ -47,12 +42,12 @@ def test_fit_command_writes_everything_and_reports_a_bad_file(tmp_path):
     assert len(results) == 4  # 2 good files x 2 models
     red = next(x for x in results if x.model == "lambert" and x.source.endswith("red.npz"))
     np.testing.assert_allclose(red.params["albedo"], [0.8, 0.2, 0.1], rtol=1e-3)
-    text = (report / "report.md").read_text()
+    text = (report / "report.md").readplain_output()
     assert "speed_vs_error.png" in text and "**failed**" in text
     assert (report / "speed_vs_error.png").stat().st_size > 0
     assert len(list(report.glob("lobes_*.png"))) == 2
-    assert 'info:id = "brdf:lambert"' in usd.read_text()
-    json.loads(out.read_text())
+    assert 'info:id = "brdf:lambert"' in usd.readplain_output()
+    json.loads(out.readplain_output())
 
 
 def test_fit_command_rejects_an_unknown_model(tmp_path):
@@ -169,7 +164,7 @@ def test_results_json_is_strict(tmp_path):
     def refuse(name):
         raise AssertionError(f"non-standard JSON constant {name}")
 
-    (d,) = json.loads(out.read_text(), parse_constant=refuse)
+    (d,) = json.loads(out.readplain_output(), parse_constant=refuse)
     (result,) = load_results(out)
     assert d["nonfinite"], d  # phong's exponent is undetermined by Lambertian data
     for pointer, name in d["nonfinite"].items():
@@ -188,7 +183,7 @@ def test_an_output_that_is_an_input_is_refused(tmp_path, option):
     _write_lambert(path, [0.5, 0.5, 0.5])
     before = path.read_bytes()
     r = runner.invoke(app, ["fit", str(path), "--model", "lambert", option, str(path)])
-    assert r.exit_code == 2 and "refusing to overwrite an input" in _text(r)
+    assert r.exit_code == 2 and "refusing to overwrite an input" in plain_output(r)
     assert path.read_bytes() == before
 
 
@@ -203,7 +198,7 @@ def test_bad_outputs_are_refused_before_fitting(tmp_path, case):
     assert r.exit_code == 2, r.output
     assert "| file |" not in r.output  # refused before anything was fitted
     assert {"missing directory": "does not exist", "directory": "is a directory",
-            "same file": "are the same file"}[case] in _text(r)
+            "same file": "are the same file"}[case] in plain_output(r)
 
 
 # -- option values and formats --------------------------------------------------------------
@@ -217,8 +212,8 @@ def test_option_values_are_checked_at_parse_time(tmp_path, args):
     _write_lambert(path, [0.5, 0.5, 0.5])
     r = runner.invoke(app, ["fit", str(path), "--model", "lambert", *args])
     assert r.exit_code == 2, r.output
-    assert args[0] in _text(r)
-    assert ("not a memory size" if args[0] == "--max-memory" else "Invalid value") in _text(r)
+    assert args[0] in plain_output(r)
+    assert ("not a memory size" if args[0] == "--max-memory" else "Invalid value") in plain_output(r)
 
 
 def test_too_many_starts_are_refused_with_the_estimate(tmp_path):
@@ -227,12 +222,12 @@ def test_too_many_starts_are_refused_with_the_estimate(tmp_path):
     r = runner.invoke(app, ["fit", str(path), "--model", "lambert", "--starts", "100000000",
                             "--max-memory", "16G", "--no-progress"])  # 26 GiB needed
     assert r.exit_code == 1
-    text = _text(r)
+    text = plain_output(r)
     assert f"failed: {path}: lambert / lm: MemoryLimitError: fitting lambert" in r.output
     assert "from 100000000 starts needs about" in text and "GiB" in text
     r = runner.invoke(app, ["fit", str(path), "--model", "lambert", "--starts", "2",
                             "--max-memory", "1K", "--no-progress"])
-    assert r.exit_code == 1 and "the limit set by --max-memory" in _text(r)
+    assert r.exit_code == 1 and "the limit set by --max-memory" in plain_output(r)
 
 
 def test_fit_and_inspect_read_csv_and_merl(tmp_path):
@@ -268,8 +263,8 @@ def test_convert_command(tmp_path):
     assert r.exit_code == 0, r.output
     assert np.array_equal(load(tmp_path / "b.dat").value, load(s_path).value)
     r = runner.invoke(app, ["convert", str(s_path), str(s_path)])
-    assert r.exit_code == 2 and "refusing to overwrite an input" in _text(r)
+    assert r.exit_code == 2 and "refusing to overwrite an input" in plain_output(r)
     r = runner.invoke(app, ["convert", str(s_path), str(tmp_path / "c.txt")])
-    assert r.exit_code == 2 and "cannot tell the format" in _text(r)
+    assert r.exit_code == 2 and "cannot tell the format" in plain_output(r)
     r = runner.invoke(app, ["convert", str(tmp_path / "none.npz"), str(tmp_path / "c.csv")])
     assert r.exit_code == 1 and "none.npz: no such samples file" in r.output

@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 import json
-import re
 
 import numpy as np
 import pytest
+from conftest import plain_output
 from typer.testing import CliRunner
 
 from fitting import load
@@ -151,11 +151,6 @@ def test_inspect_prints_and_plots(tmp_path):
     assert r.exit_code == 1 and "none.npz: no such samples file" in r.output
 
 
-def _text(r) -> str:
-    """The output as one line, without the boxes typer draws around errors."""
-    return " ".join(re.sub("[│╭╮╰╯─]", " ", r.output).split())
-
-
 @pytest.mark.parametrize(
     "args, message",
     [
@@ -175,7 +170,7 @@ def test_sizes_are_checked_before_allocating(tmp_path, args, message):
     limit = [] if "--max-memory" in args else ["--max-memory", "64G"]
     r = run("measure", "--bsdf", GOLD, *args, *limit, "--no-progress", "-o", out)
     assert r.exit_code == 1, r.output
-    assert message in _text(r) and "Traceback" not in r.output
+    assert message in plain_output(r) and "Traceback" not in r.output
     assert list(tmp_path.iterdir()) == []
 
 
@@ -197,7 +192,7 @@ def test_model_and_option_errors_are_plain_usage_errors(tmp_path, args, option, 
     r = run("measure", *args, "-o", tmp_path / "x.npz") if "-o" not in args else \
         run("measure", *args)
     assert r.exit_code == 2, r.output
-    text = _text(r)
+    text = plain_output(r)
     assert option in text and message in text, text
     assert "Traceback" not in r.output and "File \"" not in r.output
 
@@ -205,11 +200,11 @@ def test_model_and_option_errors_are_plain_usage_errors(tmp_path, args, option, 
 def test_measure_writes_the_format_of_the_extension_and_never_its_input(tmp_path):
     r = run("measure", "--model", "lambert", "--count", 200, "-o", tmp_path / "l.csv")
     assert r.exit_code == 0, r.output
-    assert (tmp_path / "l.csv").read_text().startswith("# meta: {")
+    assert (tmp_path / "l.csv").readplain_output().startswith("# meta: {")
     xml = tmp_path / "bsdf.xml"
-    xml.write_text('<bsdf version="3.0.0" type="diffuse"/>')
+    xml.writeplain_output('<bsdf version="3.0.0" type="diffuse"/>')
     link = tmp_path / "link.npz"  # the same file as the input, through a link
     link.symlink_to(xml)
     r = run("measure", "--bsdf", xml, "-o", link)
-    assert r.exit_code == 2 and "refusing to overwrite an input" in _text(r)
-    assert xml.read_text() == '<bsdf version="3.0.0" type="diffuse"/>'
+    assert r.exit_code == 2 and "refusing to overwrite an input" in plain_output(r)
+    assert xml.readplain_output() == '<bsdf version="3.0.0" type="diffuse"/>'

@@ -2,10 +2,8 @@
 
 from __future__ import annotations
 
-import re
-
 import pytest
-from conftest import shared_file
+from conftest import plain_output, shared_file
 from typer.testing import CliRunner
 
 from common.exr import read_exr
@@ -67,11 +65,6 @@ def test_errors_name_the_problem(tmp_path):
     assert not list(tmp_path.iterdir())
 
 
-def _text(r) -> str:
-    """The output as one line, without the boxes typer draws around errors."""
-    return " ".join(re.sub("[│╭╮╰╯─]", " ", r.output).split())
-
-
 @pytest.mark.parametrize("output, message", [
     ("scene", "refusing to overwrite an input"),
     ("x.png", "-o x.png and PNG preview x.png are the same file"),
@@ -86,7 +79,7 @@ def test_outputs_never_destroy_inputs_and_are_checked_first(tmp_path, monkeypatc
     out = str(scene) if output == "scene" else output
     r = runner.invoke(app, ["render", str(scene), "-o", out, "--no-progress"])
     assert r.exit_code == 2, r.output
-    assert message in _text(r)
+    assert message in plain_output(r)
     assert scene.read_bytes() == shared_file("usd/luxtest-disk.usda").read_bytes()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["s.usda"]
 
@@ -96,7 +89,7 @@ def test_reference_output_may_not_be_the_scene(tmp_path):
     scene.write_bytes(shared_file("usd/luxtest-disk.usda").read_bytes())
     r = runner.invoke(app, ["render", str(scene), "-o", str(tmp_path / "s.exr"),
                             "--reference", "--no-progress"])
-    assert r.exit_code == 2 and "Mitsuba reference" in _text(r)
+    assert r.exit_code == 2 and "Mitsuba reference" in plain_output(r)
 
 
 @pytest.mark.parametrize("args", [
@@ -108,8 +101,8 @@ def test_render_option_values_are_checked_at_parse_time(tmp_path, args):
     path = shared_file("usd/luxtest-disk.usda")
     r = runner.invoke(app, ["render", str(path), "-o", str(tmp_path / "x.exr"), *args])
     assert r.exit_code == 2, r.output
-    assert args[0] in _text(r)
-    assert ("not a memory size" if args[0] == "--max-memory" else "Invalid value") in _text(r)
+    assert args[0] in plain_output(r)
+    assert ("not a memory size" if args[0] == "--max-memory" else "Invalid value") in plain_output(r)
     assert not list(tmp_path.iterdir())
 
 
@@ -123,7 +116,7 @@ def test_an_option_of_another_mode_is_refused(tmp_path, args, message):
     path = shared_file("usd/luxtest-disk.usda")
     r = runner.invoke(app, ["render", str(path), "-o", str(tmp_path / "x.exr"), *args])
     assert r.exit_code == 2, r.output
-    assert message in " ".join(_text(r).split())
+    assert message in " ".join(plain_output(r).split())
     assert not list(tmp_path.iterdir())
 
 
@@ -133,15 +126,15 @@ def test_compare_option_values_are_checked_at_parse_time(tmp_path, args):
     path = shared_file("usd/luxtest-disk.usda")
     r = runner.invoke(app, ["compare", str(path), "-o", str(tmp_path / "out"), *args])
     assert r.exit_code == 2, r.output
-    assert args[0] in _text(r)
+    assert args[0] in plain_output(r)
     assert not list(tmp_path.iterdir())
 
 
 def test_compare_refuses_an_output_that_is_a_file(tmp_path):
     out = tmp_path / "out"
-    out.write_text("not a directory")
+    out.writeplain_output("not a directory")
     r = runner.invoke(app, ["compare", str(shared_file("usd/luxtest-disk.usda")), "-o", str(out)])
-    assert r.exit_code == 2 and "exists and is not a directory" in _text(r)
+    assert r.exit_code == 2 and "exists and is not a directory" in plain_output(r)
 
 
 @pytest.mark.parametrize("args, message", [
@@ -157,5 +150,5 @@ def test_render_sizes_are_checked_before_allocating(tmp_path, args, message):
     r = runner.invoke(app, ["render", str(path), "-o", str(tmp_path / "x.exr"), *args,
                             *limit, "--no-progress"])
     assert r.exit_code == 1, r.output
-    assert message in _text(r) and "needs about" in _text(r)
+    assert message in plain_output(r) and "needs about" in plain_output(r)
     assert not list(tmp_path.iterdir())

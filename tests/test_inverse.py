@@ -12,14 +12,13 @@ the solve module's own cache, so each configuration compiles once.
 from __future__ import annotations
 
 import json
-import re
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import ROOT
+from conftest import ROOT, digests, plain_output, says
 from PIL import Image
 from typer.testing import CliRunner
 
@@ -306,23 +305,160 @@ def test_command_fits_mitsubas_render_and_writes_what_it_says(tmp_path):
                                rtol=1e-5)
 
 
-def _text(r) -> str:
-    """The command's output as one line, without the boxes typer draws around errors
-    (their line breaks depend on the terminal width and the paths' lengths)."""
-    return " ".join(re.sub("[│╭╮╰╯─]", " ", r.output).split())
-
-
 def test_command_refuses_bad_input_before_any_work(tmp_path):
     base = ["fit-image", str(SCENE), "--material", CLAY, "--model", "lambert", "--no-progress"]
     r = runner.invoke(app, [*base, "--target", "mitsuba", "--mode", "opengl", "-o",
                             str(tmp_path / "f.json")])
-    assert r.exit_code == 2 and "opengl" in _text(r)
+    assert r.exit_code == 2 and "opengl" in plain_output(r)
     r = runner.invoke(app, [*base, "--target", "mitsuba", "--loss", "huber", "-o",
                             str(tmp_path / "f.json")])
-    assert r.exit_code == 2 and "huber" in _text(r)
+    assert r.exit_code == 2 and "huber" in plain_output(r)
     r = runner.invoke(app, [*base, "--target", str(SCENE), "-o", str(SCENE)])
-    assert r.exit_code == 2 and "refusing to overwrite an input" in _text(r)
+    assert r.exit_code == 2 and "refusing to overwrite an input" in plain_output(r)
     r = runner.invoke(app, [*base, "--target", str(tmp_path / "missing.exr"), "-o",
                             str(tmp_path / "f.json")])
-    assert r.exit_code == 1 and "missing.exr does not exist" in _text(r)
+    assert r.exit_code == 1 and "missing.exr does not exist" in plain_output(r)
+    assert not (tmp_path / "f.json").exists()
+
+
+# -------------------------------------------------------------------------------------------
+# hostile input: refused before the solve, with the option or the file named
+# -------------------------------------------------------------------------------------------
+
+BASE = ["fit-image", str(SCENE), "--material", CLAY, "--model", "lambert", "--no-progress"]
+
+
+def _exr(path, value=1.0, size=SIZE):
+    from common.exr import write_exr
+
+    write_exr(path, np.full((size, size, 3), value, np.float32))
+    return path
+
+
+def test_derived_outputs_never_overwrite_the_target_or_the_mask(tmp_path):
+    """The fitted render `<stem>.fitted.exr` beside `-o`, and the report's `fitted.exr`, are
+    outputs too: a target or a mask at their names is refused (exit 2, the derived output
+    and the input named), and no input changes."""
+    (tmp_path / "d").mkdir()
+    target = _exr(tmp_path / "d" / "fits.fitted.exr")
+    r = runner.invoke(app, [*BASE, "--target", str(target), "-o", str(tmp_path / "d" / "fits.json")])
+    assert r.exit_code == 2
+    assert says(r, f"--output (fitted render) {target} is the input {target}")
+    (tmp_path / "r").mkdir()
+    target = _exr(tmp_path / "r" / "fitted.exr")
+    Image.fromarray(np.full((SIZE, SIZE), 255, np.uint8)).save(tmp_path / "r" / "mask.png")
+    before = digests([tmp_path])
+    r = runner.invoke(app, [*BASE, "--target", str(target), "--mask", str(tmp_path / "r" / "mask.png"),
+                            "--report", str(tmp_path / "r"), "-o", str(tmp_path / "f.json")])
+    assert r.exit_code == 2 and says(r, "--report (fitted.exr)")
+    r = runner.invoke(app, [*BASE, "--target", str(_exr(tmp_path / "t.exr")), "--mask",
+                            str(tmp_path / "r" / "mask.png"), "--report", str(tmp_path / "r"),
+                            "-o", str(tmp_path / "f.json")])
+    assert r.exit_code == 2 and says(r, "--report (mask.png)")
+    assert digests([tmp_path / "d", tmp_path / "r"]) == {
+        k: v for k, v in before.items() if "/d/" in k or "/r/" in k}
+    assert not (tmp_path / "f.json").exists()
+
+
+@pytest.mark.parametrize("args, option", [
+    (["--target-spp", "0"], "--target-spp"),
+    (["--check-spp", "-4"], "--check-spp"),
+    (["--width", "0"], "--width"),
+    (["--height", "-1"], "--height"),
+    (["--spp", "0"], "--spp"),
+    (["--rounds", "0"], "--rounds"),
+    (["--max-steps", "0"], "--max-steps"),
+    (["--time", "nan"], "--time"),
+    (["--exposure", "inf"], "--exposure"),
+    (["--max-memory", "lots"], "--max-memory"),
+    (["--cluster", "not a url"], "--cluster"),
+    (["--cluster-timeout", "0"], "--cluster-timeout"),
+])
+def test_options_out_of_range_are_usage_errors(tmp_path, args, option):
+    """Each option is checked as the command line is parsed (exit 2, the option named),
+    before the stage is read, where before some were refused after the solve, crashed
+    (`--target-spp 0`: a floating point exception) or were taken (`--time nan`)."""
+    r = runner.invoke(app, [*BASE, "--target", "mitsuba", *args, "-o", str(tmp_path / "f.json")])
+    assert r.exit_code == 2, r.output
+    assert says(r, option)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_an_unknown_model_is_a_usage_error(tmp_path):
+    r = runner.invoke(app, ["fit-image", str(SCENE), "--material", CLAY, "--model", "nope",
+                            "--target", "mitsuba", "-o", str(tmp_path / "f.json")])
+    assert r.exit_code == 2 and says(r, "--model") and says(r, "'nope'")
+
+
+def test_huge_images_are_refused_by_their_memory_estimate(tmp_path):
+    """`--width 100000 --height 100000`: refused by the fit's memory estimate before
+    Mitsuba renders (exit 1, the size and the limit named); under `--max-memory` a small
+    fit is refused the same way."""
+    r = runner.invoke(app, [*BASE, "--target", "mitsuba", "--width", "100000", "--height",
+                            "100000", "-o", str(tmp_path / "f.json")])
+    assert r.exit_code == 1
+    assert says(r, "the image fit of 100000×100000 pixels needs about")
+    r = runner.invoke(app, [*BASE, "--target", "mitsuba", "--width", "64", "--height", "64",
+                            "--max-memory", "1M", "-o", str(tmp_path / "f.json")])
+    assert r.exit_code == 1 and says(r, "--max-memory")
+    assert not (tmp_path / "f.json").exists()
+
+
+def test_mitsuba_refuses_zero_samples_and_images_past_one_pass(scene):
+    from renderer.reference.scene import PASS_SAMPLES, render_reference
+
+    with pytest.raises(ValueError, match="spp must be at least 1, got 0"):
+        render_reference(scene, 4, 4, 0)
+    with pytest.raises(ValueError, match="more than one pass takes"):
+        render_reference(scene, PASS_SAMPLES + 1, 1, 1)
+
+
+def test_targets_without_signal_fail_with_the_reason(tmp_path):
+    """An all-negative EXR, a PNG shown at `--exposure 2000`, and a black target inside the
+    mask are refused (exit 1, the file and the reason named), never "fitted" to albedo 0."""
+    negative = _exr(tmp_path / "negative.exr", -1.0)
+    Image.fromarray(np.full((SIZE, SIZE, 3), 100, np.uint8)).save(tmp_path / "t.png")
+    black = _exr(tmp_path / "black.exr", 0.0)
+    before = digests([tmp_path])
+    out = tmp_path / "out" / "f.json"
+    out.parent.mkdir()
+    cases = [([negative], f"{negative}: the target carries no usable signal: of the "
+                          f"{SIZE * SIZE} pixels inside the mask, {SIZE * SIZE} are not valid"),
+             ([tmp_path / "t.png", "--exposure", "2000"],
+              "t.png: exposure 2000 stops takes every value of the target below float32"),
+             ([tmp_path / "t.png", "--exposure", "-2000"],
+              "t.png: exposure -2000 stops takes the target's values past float32's range"),
+             ([black], f"{SIZE * SIZE} are black")]
+    for args, message in cases:
+        r = runner.invoke(app, [*BASE, "--target", *map(str, args), "-o", str(out)])
+        assert r.exit_code == 1, r.output
+        assert says(r, message) and "Traceback" not in r.output
+    assert digests([tmp_path]) == before and list(out.parent.iterdir()) == []
+
+
+def test_sixteen_bit_png_targets_are_read_at_sixteen_bits(tmp_path):
+    """A 16-bit greyscale PNG is its 16-bit values (not clipped 8-bit ones): sRGB-decoded,
+    the same in every channel, valid below full scale."""
+    grey = np.array([[1000, 30000], [65535, 12]], np.uint16)
+    Image.fromarray(grey).save(tmp_path / "grey16.png")
+    target = read_target(tmp_path / "grey16.png", exposure=1.0)
+    expected = srgb_decode(grey / 65535.0) / 2.0
+    np.testing.assert_allclose(target.image, np.repeat(expected[..., None], 3, -1), rtol=1e-5)
+    assert target.valid.tolist() == [[True, True], [False, True]]
+
+
+def test_unreadable_masks_and_stages_without_a_camera_are_named(tmp_path):
+    Image.fromarray(np.full((SIZE, SIZE, 3), 100, np.uint8)).save(tmp_path / "t.png")
+    (tmp_path / "mask.png").write_bytes(b"not a png")
+    r = runner.invoke(app, [*BASE, "--target", str(tmp_path / "t.png"), "--mask",
+                            str(tmp_path / "mask.png"), "-o", str(tmp_path / "f.json")])
+    assert r.exit_code == 1 and says(r, f"{tmp_path / 'mask.png'}: cannot read the mask image")
+    stage = tmp_path / "nocam.usda"
+    stage.write_text(f'#usda 1.0\n(\n    subLayers = [@{SCENE}@]\n)\n\nover "World"\n{{\n'
+                     '    over "Camera" (\n        active = false\n    )\n    {\n    }\n}\n')
+    r = runner.invoke(app, ["fit-image", str(stage), "--material", CLAY, "--model", "lambert",
+                            "--target", str(tmp_path / "t.png"), "-o", str(tmp_path / "f.json"),
+                            "--no-progress"])
+    assert r.exit_code == 1
+    assert says(r, f"{stage}: no camera could be used")
     assert not (tmp_path / "f.json").exists()

@@ -527,8 +527,7 @@ def test_a_texture_past_the_memory_limit_is_refused_from_its_header(tmp_path):
 def test_render_refuses_a_huge_texture_under_max_memory(tmp_path):
     """`brdf-scene render --max-memory 512M` of a stage whose texture decodes to more: exit
     1, the file and the limit named, nothing written, the inputs unchanged."""
-    import hashlib
-
+    from conftest import digests
     from typer.testing import CliRunner
 
     from renderer.cli import app
@@ -538,7 +537,7 @@ def test_render_refuses_a_huge_texture_under_max_memory(tmp_path):
                                                texture_shader("Image", "big.png")),
                         quad("Quad", "Tex") + sun() + CAMERA)
     inputs = [stage, tmp_path / "big.png"]
-    before = [hashlib.sha256(p.read_bytes()).hexdigest() for p in inputs]
+    before = digests(inputs)
     r = CliRunner().invoke(app, ["render", str(stage), "-o", str(tmp_path / "out.exr"),
                                  "--width", "8", "--height", "8", "--spp", "1",
                                  "--max-memory", "512M", "--no-progress"])
@@ -546,7 +545,7 @@ def test_render_refuses_a_huge_texture_under_max_memory(tmp_path):
     assert r.exit_code == 1, r.output
     assert "big.png" in text and "20000×20000" in text and "--max-memory" in text
     assert not (tmp_path / "out.exr").exists() and not (tmp_path / "out.png").exists()
-    assert [hashlib.sha256(p.read_bytes()).hexdigest() for p in inputs] == before
+    assert digests(inputs) == before
 
 
 def test_materials_of_one_file_share_one_float32_image(tmp_path):

@@ -33,8 +33,8 @@ from PIL import Image
 from common.atomic import atomic_path
 from common.colour import LUMINANCE
 from common.exr import FILE_MODE, write_exr
-from common.markdown import escape
 from common.image import srgb_encode, write_png
+from common.markdown import escape
 from renderer.inverse.comparison import MaterialComparison
 from renderer.inverse.solve import ImageFit
 from renderer.inverse.targets import Target

@@ -43,6 +43,7 @@ from pathlib import Path
 
 import jax
 import numpy as np
+
 from common.exr import read_exr
 from common.image import srgb_decode
 from renderer import trace
