@@ -27,7 +27,7 @@ def _write_lambert(path, albedo):
 def test_fit_command_writes_everything_and_reports_a_bad_file(tmp_path):
     _write_lambert(tmp_path / "red.npz", [0.8, 0.2, 0.1])
     _write_lambert(tmp_path / "grey.npz", [0.4, 0.4, 0.4])
-    (tmp_path / "broken.npz").writeplain_output("not a samples file")
+    (tmp_path / "broken.npz").write_text("not a samples file")
     out, report, usd = tmp_path / "fits.json", tmp_path / "report", tmp_path / "fitted.usda"
     r = runner.invoke(app, [
         "fit", str(tmp_path / "red.npz"), str(tmp_path / "broken.npz"), str(tmp_path / "grey.npz"),
@@ -42,12 +42,12 @@ def test_fit_command_writes_everything_and_reports_a_bad_file(tmp_path):
     assert len(results) == 4  # 2 good files x 2 models
     red = next(x for x in results if x.model == "lambert" and x.source.endswith("red.npz"))
     np.testing.assert_allclose(red.params["albedo"], [0.8, 0.2, 0.1], rtol=1e-3)
-    text = (report / "report.md").readplain_output()
+    text = (report / "report.md").read_text()
     assert "speed_vs_error.png" in text and "**failed**" in text
     assert (report / "speed_vs_error.png").stat().st_size > 0
     assert len(list(report.glob("lobes_*.png"))) == 2
-    assert 'info:id = "brdf:lambert"' in usd.readplain_output()
-    json.loads(out.readplain_output())
+    assert 'info:id = "brdf:lambert"' in usd.read_text()
+    json.loads(out.read_text())
 
 
 def test_fit_command_rejects_an_unknown_model(tmp_path):
@@ -164,7 +164,7 @@ def test_results_json_is_strict(tmp_path):
     def refuse(name):
         raise AssertionError(f"non-standard JSON constant {name}")
 
-    (d,) = json.loads(out.readplain_output(), parse_constant=refuse)
+    (d,) = json.loads(out.read_text(), parse_constant=refuse)
     (result,) = load_results(out)
     assert d["nonfinite"], d  # phong's exponent is undetermined by Lambertian data
     for pointer, name in d["nonfinite"].items():

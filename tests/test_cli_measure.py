@@ -200,11 +200,11 @@ def test_model_and_option_errors_are_plain_usage_errors(tmp_path, args, option, 
 def test_measure_writes_the_format_of_the_extension_and_never_its_input(tmp_path):
     r = run("measure", "--model", "lambert", "--count", 200, "-o", tmp_path / "l.csv")
     assert r.exit_code == 0, r.output
-    assert (tmp_path / "l.csv").readplain_output().startswith("# meta: {")
+    assert (tmp_path / "l.csv").read_text().startswith("# meta: {")
     xml = tmp_path / "bsdf.xml"
-    xml.writeplain_output('<bsdf version="3.0.0" type="diffuse"/>')
+    xml.write_text('<bsdf version="3.0.0" type="diffuse"/>')
     link = tmp_path / "link.npz"  # the same file as the input, through a link
     link.symlink_to(xml)
     r = run("measure", "--bsdf", xml, "-o", link)
     assert r.exit_code == 2 and "refusing to overwrite an input" in plain_output(r)
-    assert xml.readplain_output() == '<bsdf version="3.0.0" type="diffuse"/>'
+    assert xml.read_text() == '<bsdf version="3.0.0" type="diffuse"/>'

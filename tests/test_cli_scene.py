@@ -132,7 +132,7 @@ def test_compare_option_values_are_checked_at_parse_time(tmp_path, args):
 
 def test_compare_refuses_an_output_that_is_a_file(tmp_path):
     out = tmp_path / "out"
-    out.writeplain_output("not a directory")
+    out.write_text("not a directory")
     r = runner.invoke(app, ["compare", str(shared_file("usd/luxtest-disk.usda")), "-o", str(out)])
     assert r.exit_code == 2 and "exists and is not a directory" in plain_output(r)
 
