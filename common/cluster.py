@@ -51,7 +51,7 @@ JAX, XLA's runtime and the workbench's compiled kernels (about 0.3 to 0.5 GiB ea
 SCHEMES = ("tcp", "tls", "inproc", "ucx", "ws", "wss")
 """The address schemes of Dask's communication layer."""
 _ADDRESS = re.compile(r"(?:(?P<scheme>[A-Za-z][A-Za-z0-9+.-]*)://)?(?P<host>\[[0-9A-Fa-f:.]+\]|"
-                      r"[A-Za-z0-9_.-]+)(?::(?P<port>[0-9]{1,5}))?/?")
+                      r"[A-Za-z0-9_.-]+)(?::(?P<port>[0-9]{1,5}))?(?:/\S*)?")
 
 
 def max_workers() -> int:
@@ -66,7 +66,8 @@ def max_workers() -> int:
 
 def check_address(address: str) -> None:
     """`ValueError` naming `--cluster` unless `address` is a scheduler address: an optional
-    scheme of `SCHEMES` (`tcp://`), a host name or IP address and an optional port."""
+    scheme of `SCHEMES` (`tcp://`), a host name or IP address (`[::1]` for IPv6), an
+    optional port (1 to 65535) and, for `inproc://`, a path."""
     match = _ADDRESS.fullmatch(address.strip())
     port = match and match.group("port")
     if (match is None or (match.group("scheme") or "tcp").lower() not in SCHEMES

@@ -268,3 +268,78 @@ def test_convert_command(tmp_path):
     assert r.exit_code == 2 and "cannot tell the format" in plain_output(r)
     r = runner.invoke(app, ["convert", str(tmp_path / "none.npz"), str(tmp_path / "c.csv")])
     assert r.exit_code == 1 and "none.npz: no such samples file" in r.output
+
+
+# -- hostile input, round three -------------------------------------------------------------
+
+
+def test_deep_metadata_and_a_bad_cache_entry_lose_no_good_work(tmp_path):
+    """A samples file whose metadata JSON is nested 200,000 deep is one failed file of the
+    batch (exit 1, the file named); the good file is fitted and written. A cache entry that
+    holds `[]` is recomputed (with a warning naming it), not the end of the batch."""
+    from conftest import digests
+
+    good, deep = tmp_path / "good.npz", tmp_path / "deep.npz"
+    _write_lambert(good, [0.5, 0.4, 0.3])
+    with np.load(good) as data:
+        members = {k: data[k] for k in data.files}
+    np.savez(deep, **{**members, "meta": np.array("[" * 200_000 + "]" * 200_000)})
+    before = digests([good, deep])
+    cache, out = tmp_path / "cache", tmp_path / "fits.json"
+    args = ["fit", str(good), "--model", "lambert", "--starts", "2", "--no-progress",
+            "--cache", str(cache)]
+    r = runner.invoke(app, [*args, str(deep), "-o", str(out)])
+    assert r.exit_code == 1, r.output
+    assert f"failed: {deep}: meta: not valid JSON (JSON nested deeper than 64 levels)" \
+        in plain_output(r)
+    (fit,) = load_results(out)
+    np.testing.assert_allclose(fit.params["albedo"], [0.5, 0.4, 0.3], rtol=1e-3)
+    (entry,) = cache.rglob("*.json")
+    entry.write_text("[]")
+    with pytest.warns(UserWarning, match=f"cache file {entry} does not load .*expected a "
+                                         "list of 1 fits, found 0"):
+        r = runner.invoke(app, [*args, "-o", str(tmp_path / "again.json")])
+    assert r.exit_code == 0, r.output
+    assert load_results(tmp_path / "again.json")[0].params == fit.params
+    assert digests([good, deep]) == before
+
+
+def test_cache_that_is_a_file_is_refused_before_the_fit(tmp_path):
+    _write_lambert(tmp_path / "a.npz", [0.5, 0.5, 0.5])
+    (tmp_path / "cache").write_text("not a directory")
+    r = runner.invoke(app, ["fit", str(tmp_path / "a.npz"), "--model", "lambert", "-o",
+                            str(tmp_path / "fits.json"), "--cache", str(tmp_path / "cache")])
+    assert r.exit_code == 2 and "--cache" in plain_output(r)
+    assert "exists and is not a directory" in plain_output(r)
+    assert not (tmp_path / "fits.json").exists()
+
+
+def test_report_escapes_the_names_of_files(tmp_path):
+    """`fit --report`: a file named like an HTML element goes into `report.md` as text that
+    no Markdown viewer turns into an element (`common.markdown.escape`)."""
+    hostile = tmp_path / '"><img src=x onerror=alert(1)>.csv'
+    hostile.write_text("not, a, samples, file\n")
+    r = runner.invoke(app, ["fit", str(hostile), "--model", "lambert", "--report",
+                            str(tmp_path / "report"), "--no-progress"])
+    assert r.exit_code == 1
+    page = (tmp_path / "report" / "report.md").read_text()
+    assert "**failed**" in page and "&lt;img src=x onerror=alert\\(1\\)&gt;.csv" in page
+    assert "<img" not in page and '">' not in page
+
+
+@pytest.mark.parametrize("address", ["not a url", "foo://bar:1", "tcp://host:99999"])
+def test_malformed_cluster_addresses_are_named(tmp_path, address):
+    """A malformed `--cluster` is a usage error of `--cluster` (not of `--loss`), before
+    Dask is asked."""
+    r = runner.invoke(app, ["fit", str(tmp_path / "a.npz"), "--cluster", address])
+    assert r.exit_code == 2 and "Invalid value for --cluster" in plain_output(r)
+    assert "--loss" not in plain_output(r)
+
+
+def test_more_workers_than_the_machine_holds_are_refused(tmp_path):
+    from common.cluster import max_workers
+
+    r = runner.invoke(app, ["fit", str(tmp_path / "a.npz"), "--workers", "1000"])
+    assert r.exit_code == 2
+    assert f"--workers 1000: this machine can hold at most {max_workers()} worker" \
+        in plain_output(r)

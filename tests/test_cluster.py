@@ -272,3 +272,42 @@ def test_workers_and_cluster_together_are_refused():
     r = CliRunner().invoke(app, ["fit", "a.npz", "--workers", "2", "--cluster",
                                  "tcp://localhost:1"])
     assert r.exit_code == 2 and "not both" in r.output
+
+
+# -- hostile input: addresses, worker counts, timeouts ----------------------------------------
+
+
+@pytest.mark.parametrize("address", ["tcp://127.0.0.1:8786", "localhost:8786", "tls://[::1]:8786",
+                                     "inproc://10.0.0.1/4321/1", "tcp://scheduler"])
+def test_scheduler_addresses_are_accepted(address):
+    from common.cluster import check_address
+
+    check_address(address)
+
+
+@pytest.mark.parametrize("address", ["not a url", "foo://bar:1", "tcp://host:0", "tcp://:8786",
+                                     ""])
+def test_malformed_scheduler_addresses_name_the_option(address):
+    from common.cluster import check_address
+
+    with pytest.raises(ValueError, match=f"--cluster {address!r} is not a scheduler address"):
+        check_address(address)
+
+
+def test_an_unreachable_scheduler_fails_after_the_timeout_it_announced(tmp_path):
+    """`--cluster` at a port where nothing listens: "connecting to ADDRESS..." comes first,
+    then, after `--cluster-timeout` seconds, exit 1 naming the address and the option."""
+    from conftest import plain_output
+
+    from fitting.cli import app
+
+    plan = plans.uniform(64, seed=1)
+    save(Samples(plan.wi, plan.wo, np.full((len(plan), 3), 0.1), plan.weight), tmp_path / "a.npz")
+    r = CliRunner().invoke(app, ["fit", str(tmp_path / "a.npz"), "--model", "lambert",
+                                 "--cluster", "tcp://127.0.0.1:1", "--cluster-timeout", "0.5",
+                                 "--no-progress"])
+    text = plain_output(r)
+    assert r.exit_code == 1, r.output
+    assert text.startswith("connecting to tcp://127.0.0.1:1 (waiting up to 0.5 s)...")
+    assert "--cluster tcp://127.0.0.1:1: no Dask scheduler answered within 0.5 s " \
+           "(--cluster-timeout)" in text
