@@ -184,3 +184,45 @@ def test_npz_member_sizes_are_checked_before_reading(tmp_path):
                                                match=r"reading .*s.npz .* needs about"):
         load(path)
     assert len(load(path)) == 2000
+
+
+@pytest.mark.parametrize("spreadsheet", ["bom", "crlf", "spaces", "quotes", "all"])
+def test_csv_as_spreadsheets_write_it_reads_as_the_plain_file(tmp_path, spreadsheet):
+    """A byte-order mark (Excel's "CSV UTF-8"), CRLF line ends, and header names with spaces
+    or double quotes around them read as the plain file does, with and without metadata;
+    `inspect` reads them too."""
+    from typer.testing import CliRunner
+
+    from fitting.cli import app
+
+    plain = csv_format.save(_samples(40), tmp_path / "plain.csv")
+    lines = plain.read_text().splitlines()
+    for with_meta in (True, False):
+        rows = lines if with_meta else lines[1:]
+        header = 1 if with_meta else 0
+        names = rows[header].split(",")
+        if spreadsheet in ("spaces", "all"):
+            names = [f"  {n} " for n in names]
+        if spreadsheet in ("quotes", "all"):
+            names = [f'"{n}"' for n in names]
+        rows = [*rows[:header], ",".join(names), *rows[header + 1:]]
+        end = "\r\n" if spreadsheet in ("crlf", "all") else "\n"
+        bom = b"\xef\xbb\xbf" if spreadsheet in ("bom", "all") else b""
+        sheet = tmp_path / f"sheet_{with_meta}.csv"
+        sheet.write_bytes(bom + end.join(rows).encode() + end.encode())
+        got, want = formats.read(sheet), formats.read(plain)
+        for field in ("wi", "wo", "value", "weight"):
+            np.testing.assert_array_equal(getattr(got, field), getattr(want, field))
+        if with_meta:
+            assert got.meta["note"] == [1, 2]
+        r = CliRunner().invoke(app, ["inspect", str(sheet)])
+        assert r.exit_code == 0, r.output
+
+
+def test_csv_metadata_nested_too_deep_is_named(tmp_path):
+    path = tmp_path / "deep.csv"
+    path.write_text("# meta: " + "[" * 100_000 + "]" * 100_000 + "\n"
+                    + ",".join(csv_format.COLUMNS) + "\n10,0,20,0,0.1,0.1,0.1\n")
+    with pytest.raises(SamplesFileError, match="deep.csv: line 1: metadata is not valid JSON "
+                                               r"\(JSON nested deeper than 64 levels\)"):
+        formats.read(path)

@@ -786,3 +786,41 @@ def test_a_failed_fit_keeps_its_exact_shader_only(tmp_path):
     assert not material.GetSurfaceOutput("mtlx")  # not authored
     error = material.GetPrim().GetCustomData()["brdf"]["approximations"]["error"]
     assert "alpha" in error
+
+
+RED_ROUGHNESS = """<?xml version="1.0"?>
+<materialx version="1.39">
+  <open_pbr_surface name="SR_red" type="surfaceshader">
+    <input name="base_color" type="color3" value="0.8, 0.1, 0.1" />
+    <input name="specular_roughness" type="float" value="red" />
+  </open_pbr_surface>
+  <surfacematerial name="M_red" type="material">
+    <input name="surfaceshader" type="surfaceshader" nodename="SR_red" />
+  </surfacematerial>
+</materialx>
+"""
+
+
+def test_a_materialx_value_of_the_wrong_type_is_named_and_the_stage_loads(tmp_path):
+    """`value="red"` on a float input: the input is left at its default, a warning names the
+    document and the input, and the rest of the material (and the stage) loads."""
+    (tmp_path / "red.mtlx").write_text(RED_ROUGHNESS)
+    stage = write(tmp_path, '''
+def Material "Red" (references = @./red.mtlx@</MaterialX/Materials/M_red>) {}
+def Mesh "t" (prepend apiSchemas = ["MaterialBindingAPI"])
+{
+    int[] faceVertexCounts = [3]
+    int[] faceVertexIndices = [0, 1, 2]
+    point3f[] points = [(0, 0, 0), (1, 0, 0), (0, 1, 0)]
+    rel material:binding = </Red>
+}
+''')
+    scene, warnings = load_stage(stage)
+    (red,) = [r for r in scene.materials if r.name == "/Red"]
+    assert red.source == "mtlx:open_pbr_surface"
+    assert any(str(tmp_path / "red.mtlx") in w and "SR_red/specular_roughness" in w
+               and "'red' is not a float value" in w for w in warnings), warnings
+    with pytest.raises(ValueError, match="'red' is not a float value"):
+        mtlx.parse_value("float", "red")
+    with pytest.raises(ValueError, match="'0.1, x' is not a color3 value"):
+        mtlx.parse_value("color3", "0.1, x")
