@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import pytest
-from conftest import plain_output, shared_file
+from conftest import plain_output, says, shared_file
 from typer.testing import CliRunner
 
 from common.exr import read_exr
@@ -152,3 +152,30 @@ def test_render_sizes_are_checked_before_allocating(tmp_path, args, message):
     assert r.exit_code == 1, r.output
     assert message in plain_output(r) and "needs about" in plain_output(r)
     assert not list(tmp_path.iterdir())
+
+
+def test_scenes_of_one_file_name_get_folders_of_their_own():
+    from renderer.compare.pipeline import scene_folders
+
+    assert scene_folders(["x/glossy.usda", "y/matte.usda"]) == ["glossy", "matte"]
+    assert scene_folders(["a/duo.usda", "b/duo.usda"]) == ["a-duo", "b-duo"]
+    assert scene_folders(["s/a/duo.usda", "t/a/duo.usda", "duo2.usda"]) == [
+        "s-a-duo", "t-a-duo", "duo2"]
+    assert scene_folders(["duo.usda", "duo.usda"]) == ["duo", "duo-2"]
+
+
+def test_compare_keeps_scenes_of_one_file_name_apart_and_prints_no_traceback(tmp_path):
+    """`compare a/duo.usda b/duo.usda`: each scene writes into a folder of its own, and the
+    command says which; a scene that cannot be loaded is one failed item (exit 1, its path
+    named), reported without a Python traceback."""
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    out = tmp_path / "out"
+    r = runner.invoke(app, ["compare", str(tmp_path / "a" / "duo.usda"),
+                            str(tmp_path / "b" / "duo.usda"), "-o", str(out)])
+    assert r.exit_code == 1
+    assert says(r, f"this one's files go to {out / 'a-duo'}",
+                f"this one's files go to {out / 'b-duo'}",
+                f"failed: {tmp_path / 'a' / 'duo.usda'}: StageError")
+    assert "Traceback" not in r.output
+    assert {p.name for p in out.iterdir()} >= {"a-duo", "b-duo", "report.html", "results.json"}

@@ -402,14 +402,11 @@ def scene_folders(paths: Sequence) -> list[str]:
     names = []
     for path, stem in zip(paths, stems, strict=True):
         name = stem
-        if stems.count(stem) > 1:
-            clash = [q for q in paths if q.stem == stem]
-            parents = path.parent.parts
-            for depth in range(1, len(parents) + 1):
-                tail = ["-".join(q.parent.parts[-depth:]) for q in clash]
-                if len(set(tail)) == len(tail) or depth == len(parents):
-                    name = "-".join([*parents[-depth:], stem]).lstrip("/-") or stem
-                    break
+        clash = [q.parent.parts for q in paths if q.stem == stem]
+        for depth in range(1, len(path.parent.parts)) if len(clash) > 1 else ():
+            if len({parts[-depth:] for parts in clash}) == len(clash):
+                name = "-".join([*path.parent.parts[-depth:], stem])
+                break
         names.append(name)
     folders = []
     for name in names:
