@@ -788,17 +788,9 @@ def test_a_failed_fit_keeps_its_exact_shader_only(tmp_path):
     assert "alpha" in error
 
 
-RED_ROUGHNESS = """<?xml version="1.0"?>
-<materialx version="1.39">
-  <open_pbr_surface name="SR_red" type="surfaceshader">
-    <input name="base_color" type="color3" value="0.8, 0.1, 0.1" />
-    <input name="specular_roughness" type="float" value="red" />
-  </open_pbr_surface>
-  <surfacematerial name="M_red" type="material">
-    <input name="surfaceshader" type="surfaceshader" nodename="SR_red" />
-  </surfacematerial>
-</materialx>
-"""
+RED_ROUGHNESS = INVALID.replace('name="no_such_input" type="float" value="1"',
+                                'name="specular_roughness" type="float" value="red"')
+"""`INVALID`'s document with a float input of value `red`."""
 
 
 def test_a_materialx_value_of_the_wrong_type_is_named_and_the_stage_loads(tmp_path):
@@ -806,7 +798,7 @@ def test_a_materialx_value_of_the_wrong_type_is_named_and_the_stage_loads(tmp_pa
     document and the input, and the rest of the material (and the stage) loads."""
     (tmp_path / "red.mtlx").write_text(RED_ROUGHNESS)
     stage = write(tmp_path, '''
-def Material "Red" (references = @./red.mtlx@</MaterialX/Materials/M_red>) {}
+def Material "Red" (references = @./red.mtlx@</MaterialX/Materials/M_odd>) {}
 def Mesh "t" (prepend apiSchemas = ["MaterialBindingAPI"])
 {
     int[] faceVertexCounts = [3]
@@ -818,7 +810,7 @@ def Mesh "t" (prepend apiSchemas = ["MaterialBindingAPI"])
     scene, warnings = load_stage(stage)
     (red,) = [r for r in scene.materials if r.name == "/Red"]
     assert red.source == "mtlx:open_pbr_surface"
-    assert any(str(tmp_path / "red.mtlx") in w and "SR_red/specular_roughness" in w
+    assert any(str(tmp_path / "red.mtlx") in w and "SR_odd/specular_roughness" in w
                and "'red' is not a float value" in w for w in warnings), warnings
     with pytest.raises(ValueError, match="'red' is not a float value"):
         mtlx.parse_value("float", "red")
