@@ -147,10 +147,12 @@ def render_command(
     from common import memory
     from common.outputs import OutputPathError, check_outputs
 
+    from .usd import stage_files
     from .workflow import output_paths, render_file
 
     try:
-        check_outputs(output_paths(output, preview=preview, reference=reference), [scene])
+        check_outputs(output_paths(output, preview=preview, reference=reference),
+                      stage_files(scene))
     except OutputPathError as exc:
         raise usage_error(exc, "--output") from None
     from renderer.rendering import RenderOptions
@@ -237,11 +239,13 @@ def compare_command(
 
     check_cluster(workers, cluster)
     from renderer.compare.pipeline import scene_folders
+    from renderer.usd import stage_files
 
     folders = scene_folders(scenes)
     try:
         check_outputs({"--output (report.html)": output / "report.html",
-                       "--output (results.json)": output / "results.json"}, scenes,
+                       "--output (results.json)": output / "results.json"},
+                      [f for s in scenes for f in stage_files(s)],
                       directories={"--output": output},
                       owned={"--cache": cache if cache is not None else output / "cache",
                              **{f"--output (folder of {s})": output / f

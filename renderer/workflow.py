@@ -5,8 +5,9 @@
   the EXR (and the PNG preview), optionally render the Mitsuba reference of the same scene
   and compare.
 - `output_paths(output, ...)`: the files `render_file` writes, which it checks first
-  (`common.outputs.check_outputs`): none may be the stage, nor another of them (`-o x.png`
-  and its preview), nor a directory, nor in a missing directory.
+  (`common.outputs.check_outputs`): none may be the stage or a file it is made of (a layer,
+  a texture: `renderer.usd.stage_files`), nor another of them (`-o x.png` and its
+  preview), nor a directory, nor in a missing directory.
 
 JAX, usd-core and Mitsuba are imported by the functions that use them (Mitsuba only for a
 reference), so importing this module, as the command line does, costs nothing.
@@ -139,10 +140,10 @@ def render_file(
     from common.image import write_png
     from renderer.rendering import render
 
-    from .usd import load_stage
+    from .usd import load_stage, stage_files
 
     files_out = output_paths(output, preview=preview, reference=reference)
-    check_outputs(files_out, inputs=[path])
+    check_outputs(files_out, inputs=stage_files(path))
     loaded = load_stage(path, time=time, camera=camera)
     scene = loaded.scene
     result = render(scene, options)

@@ -158,3 +158,27 @@ def test_the_image_fit_report_escapes_what_came_from_files():
                             "notes": [hostile]}]}
     page = report_markdown(data, ["target.png"])
     assert "<img" not in page and page.count("&lt;img src=x onerror=alert\\(1\\)&gt;") == 6
+
+
+def test_no_output_overwrites_a_file_the_stage_is_made_of(tmp_path):
+    """A stage's inputs are its layers and the assets they name as well as its root file
+    (`renderer.usd.stage_files`): `render -o tex.exr` would write its PNG preview over the
+    stage's texture `tex.png`, `fit-image --usd base.usda` the fitted layer over its
+    sublayer; both are refused (exit 2), and no file of the stage changes."""
+    from PIL import Image
+
+    from renderer.cli import app
+
+    (tmp_path / "base.usda").write_text("#usda 1.0\n")
+    Image.new("RGB", (2, 2), (200, 30, 30)).save(tmp_path / "tex.png")
+    stage = tmp_path / "s.usda"
+    stage.write_text('#usda 1.0\n(\n    subLayers = [@./base.usda@]\n)\n\ndef Shader "Image"\n{\n'
+                     '    uniform token info:id = "UsdUVTexture"\n'
+                     '    asset inputs:file = @./tex.png@\n}\n')
+    before = digests([tmp_path])
+    r = CliRunner().invoke(app, ["render", str(stage), "-o", str(tmp_path / "tex.exr")])
+    assert r.exit_code == 2 and says(r, f"PNG preview {tmp_path / 'tex.png'} is the input")
+    r = CliRunner().invoke(app, [*FIT_IMAGE, str(stage), "--target", "mitsuba", "-o",
+                                 str(tmp_path / "fits.json"), "--usd", str(tmp_path / "base.usda")])
+    assert r.exit_code == 2 and says(r, f"--usd {tmp_path / 'base.usda'} is the input")
+    assert digests([tmp_path]) == before

@@ -56,7 +56,7 @@ from renderer.inverse.targets import (
     read_mask,
     read_target,
 )
-from renderer.usd import load_stage
+from renderer.usd import load_stage, stage_files
 
 MITSUBA_TARGET = "mitsuba"
 DEFAULT_WIDTH = 128
@@ -95,10 +95,12 @@ def check_fit_image_paths(scene_path, target, output, *, mask=None, usd=None,
                           report=None) -> None:
     """`common.outputs.check_outputs` of every file `fit_image_file` writes (`output_paths`,
     and the report's cache folder, which no input may lie in) against every file it reads
-    (the stage, the target unless it is `"mitsuba"`, the mask): `OutputPathError`."""
+    (the stage and every file it is made of, `renderer.usd.stage_files`; the target unless
+    it is `"mitsuba"`; the mask): `OutputPathError`."""
     from renderer.inverse.report import CACHE_DIRECTORY
 
-    inputs = [scene_path, mask] + ([] if str(target) == MITSUBA_TARGET else [target])
+    inputs = [*stage_files(scene_path), mask] + ([] if str(target) == MITSUBA_TARGET
+                                                 else [target])
     owned = {"--report (cache)": Path(report) / CACHE_DIRECTORY} if report is not None else {}
     check_outputs(output_paths(output, usd=usd, report=report),
                   [p for p in inputs if p is not None],

@@ -6,6 +6,6 @@ implicit shapes as triangles (`geometry`, `shapes`), materials (`materials`), Us
 (`util`). It may import `brdf`, `common` and `renderer.scene`, never the integrators.
 """
 
-from renderer.usd.stage import LoadResult, StageError, load_stage, open_stage
+from renderer.usd.stage import LoadResult, StageError, load_stage, open_stage, stage_files
 
-__all__ = ["LoadResult", "StageError", "load_stage", "open_stage"]
+__all__ = ["LoadResult", "StageError", "load_stage", "open_stage", "stage_files"]

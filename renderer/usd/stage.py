@@ -119,6 +119,26 @@ def open_stage(path, log: WarningLog | None = None) -> Usd.Stage:
     return stage
 
 
+def stage_files(path) -> list[Path]:
+    """Every file a stage reads: its root, the layers it composes (sublayers, references,
+    payloads) and the assets they name (textures, MaterialX documents), as
+    `UsdUtils.ComputeAllDependencies` finds them; for the commands' output checks
+    (`common.outputs`), so that no output overwrites a file the stage is made of. Just the
+    root for a file USD cannot open (loading it says why)."""
+    from pxr import UsdUtils
+
+    files = [Path(path)]
+    if not os.path.isfile(path):
+        return files
+    try:
+        layers, assets, unresolved = UsdUtils.ComputeAllDependencies(os.fspath(path))
+    except Tf.ErrorException:
+        return files
+    files += [Path(layer.realPath) for layer in layers if layer.realPath]
+    files += [Path(str(a)) for a in (*assets, *unresolved) if os.path.isfile(str(a))]
+    return list(dict.fromkeys(files))
+
+
 def load_stage(
     source,
     *,
