@@ -462,3 +462,21 @@ def test_unreadable_masks_and_stages_without_a_camera_are_named(tmp_path):
     assert r.exit_code == 1
     assert says(r, f"{stage}: no camera could be used")
     assert not (tmp_path / "f.json").exists()
+
+
+def test_image_files_past_the_memory_limit_are_refused_from_their_headers(tmp_path):
+    """An EXR target or mask (and a PNG one, through `read_texture`) is refused before it is
+    decoded when its decoded size exceeds the limit, naming the file and its size."""
+    from common import memory
+
+    exr = _exr(tmp_path / "t.exr")
+    Image.fromarray(np.zeros((SIZE, SIZE, 3), np.uint8)).save(tmp_path / "t.png")
+    target = read_target(exr)
+    with memory.limited(1024):
+        with pytest.raises(memory.MemoryLimitError,
+                           match=rf"the target image .*t.exr \({SIZE}×{SIZE} pixels, 3 channels\)"):
+            read_target(exr)
+        with pytest.raises(memory.MemoryLimitError, match="the mask image .*t.exr"):
+            read_mask(exr, target)
+        with pytest.raises(memory.MemoryLimitError, match="the target image .*t.png"):
+            read_target(tmp_path / "t.png")

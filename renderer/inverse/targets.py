@@ -44,12 +44,18 @@ from pathlib import Path
 import jax
 import numpy as np
 
+from common import memory
 from common.exr import read_exr
 from common.image import srgb_decode
 from renderer import trace
 from renderer.inverse.problem import find_material
 from renderer.scene import Camera, Scene
-from renderer.textures.images import TextureFileError, read_texture
+from renderer.textures.images import (
+    TextureFileError,
+    decode_bytes,
+    image_header,
+    read_texture,
+)
 from renderer.trace.camera import generate_rays
 
 SRGB_SUFFIXES = (".png", ".jpg", ".jpeg")
@@ -75,21 +81,31 @@ class Target:
         return int(self.image.shape[0])
 
 
-def _read_rgb(path: Path) -> np.ndarray:
+def _read_rgb(path: Path, role: str) -> np.ndarray:
     """`(H, W, 3)` float32 values of an image file as stored (PNG, JPEG: in [0, 1] of full
-    scale at the file's bit depth; grey as three equal channels; alpha dropped)."""
-    return read_texture(path, "raw").texels[..., :3]
+    scale at the file's bit depth; grey as three equal channels; alpha dropped); `role`:
+    target or mask, for the messages."""
+    return read_texture(path, "raw", role=f"{role} image").texels[..., :3]
 
 
 def _image_file(path: str | os.PathLike, role: str) -> tuple[Path, str]:
     """`(path, lower-case suffix)` of an existing image file of a known format;
-    `FileNotFoundError` or `ValueError` naming the file and its `role` (target, mask)."""
+    `FileNotFoundError` or `ValueError` naming the file and its `role` (target, mask). An
+    OpenEXR file whose decoded size exceeds the memory limit is refused from its header
+    (`common.memory.MemoryLimitError`; PNG and JPEG files are, by `read_texture`)."""
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"{role} image {path} does not exist")
     suffix = path.suffix.lower()
     if suffix not in TARGET_SUFFIXES:
         raise ValueError(f"{path}: {role} images are {', '.join(TARGET_SUFFIXES)} files")
+    if suffix == ".exr":
+        try:
+            width, height, channels = image_header(str(path))
+        except TextureFileError as exc:
+            raise ValueError(f"{path}: cannot read the {role} image ({exc})") from None
+        memory.check(decode_bytes(width, height, channels),
+                     f"the {role} image {path} ({width}×{height} pixels, {channels} channels)")
     return path, suffix
 
 
@@ -103,7 +119,7 @@ def read_target(path: str | os.PathLike, *, exposure: float = 0.0) -> Target:
             image = read_exr(path).rgb
             valid = np.all(image >= 0, axis=-1)
         else:
-            pixels = _read_rgb(path)
+            pixels = _read_rgb(path, "target")
             with np.errstate(all="ignore"):  # refused below, naming the exposure
                 image = srgb_decode(pixels) / np.exp2(np.float64(exposure))
             valid = np.all(pixels < 1.0, axis=-1)
@@ -178,7 +194,7 @@ def read_mask(path: str | os.PathLike, target: Target) -> np.ndarray:
     `ValueError` when its size differs from the target's."""
     path, suffix = _image_file(path, "mask")
     try:
-        values = read_exr(path).rgb if suffix == ".exr" else _read_rgb(path)
+        values = read_exr(path).rgb if suffix == ".exr" else _read_rgb(path, "mask")
     except (OSError, KeyError, TextureFileError) as exc:
         raise ValueError(f"{path}: cannot read the mask image ({exc})") from None
     if values.shape[:2] != target.image.shape[:2]:

@@ -135,9 +135,11 @@ def decode_bytes(width: int, height: int, channels: int) -> float:
     return float(width) * height * (FILE_CHANNEL_BYTES * channels + TEXEL_BYTES)
 
 
-def read_texture(path, color_space: str = "auto", *, held: float = 0.0) -> TextureImage:
+def read_texture(path, color_space: str = "auto", *, held: float = 0.0,
+                 role: str = "texture") -> TextureImage:
     """Read and decode one texture file (module docstring); `held`: bytes already held by
-    other textures, which this one must fit beside.
+    other textures, which this one must fit beside; `role`: what the file is, as a refusal
+    names it (`texture`, `target image`).
 
     **Raises:** `TextureFileError` naming the file for a missing, unreadable or empty file
     or a file of more than four channels; `common.memory.MemoryLimitError` naming it when
@@ -151,7 +153,7 @@ def read_texture(path, color_space: str = "auto", *, held: float = 0.0) -> Textu
     width, height, channels = image_header(path)
     already = f", beside {memory.format_size(held)} of textures read before" if held else ""
     memory.check(held + decode_bytes(width, height, channels),
-                 f"the texture {path} ({width}×{height} pixels, {channels} channels{already})")
+                 f"the {role} {path} ({width}×{height} pixels, {channels} channels{already})")
     if path.lower().endswith(".exr"):
         try:
             pixels, tagged, wrap = read_exr(path).rgb, False, (None, None)
