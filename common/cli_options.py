@@ -41,10 +41,11 @@ Cluster = Annotated[str | None, typer.Option(
 def check_cluster(workers: int | None, cluster: str | None) -> None:
     """A usage error for `--workers` with `--cluster`, too many workers or a malformed
     address (`common.cluster.check_choice`), naming the option at fault."""
-    from common.cluster import check_choice
+    from common.cluster import check_choice, check_worker_count
 
     try:
         check_choice(workers, cluster)
+        check_worker_count(workers)
     except ValueError as exc:
         option = next((o for o in ("--workers", "--cluster") if str(exc).startswith(o)),
                       "--workers / --cluster")

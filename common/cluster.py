@@ -13,8 +13,8 @@ with cluster_client(workers=2) as client:      # None: in this process
   batch), each running one unit at a time (`threads_per_worker=1`), without a dashboard. The
   CPUs this process may use are shared out among them (`common.worker_setup`): on 2 cores two
   workers get one core each, for JAX's thread pools and Embree's ray threads alike.
-- **`workers=N`** is refused above `max_workers()`: the CPUs this process may use, or fewer
-  where the available memory holds fewer worker processes.
+- The commands refuse `--workers N` above `max_workers()` (`check_worker_count`): the CPUs
+  this process may use, or fewer where the available memory holds fewer worker processes.
 - **`address`**: a running scheduler (`tcp://host:8786`; `check_address` refuses a malformed
   one before anything runs; `timeout` seconds to answer, default 10) whose workers were started elsewhere
   (SLURM through dask-jobqueue, Kubernetes: `docs/cluster.md`) with `--preload
@@ -46,8 +46,8 @@ PRELOAD = "common.worker_setup"
 DEFAULT_TIMEOUT_S = 10.0
 """Seconds to wait for a scheduler at `--cluster ADDRESS` before giving up (`--cluster-timeout`)."""
 WORKER_BYTES = 1 << 29
-"""Memory one worker process of a local cluster holds at least: a Python interpreter with
-JAX, XLA's runtime and the workbench's compiled kernels (about 0.3 to 0.5 GiB each)."""
+"""The memory allowed for one worker process of a local cluster in `max_workers`: each is a
+Python interpreter that imports JAX and XLA's runtime and holds its own compiled kernels."""
 SCHEMES = ("tcp", "tls", "inproc", "ucx", "ws", "wss")
 """The address schemes of Dask's communication layer."""
 _ADDRESS = re.compile(r"(?:(?P<scheme>[A-Za-z][A-Za-z0-9+.-]*)://)?(?P<host>\[[0-9A-Fa-f:.]+\]|"
@@ -77,19 +77,24 @@ def check_address(address: str) -> None:
 
 
 def check_choice(workers: int | None, address: str | None) -> None:
-    """Refuse both a worker count and an address, a count below 1 or above `max_workers`,
-    or a malformed address (`ValueError` naming the option)."""
+    """Refuse both a worker count and an address, a count below 1, or a malformed address
+    (`ValueError` naming the option)."""
     if workers is not None and address is not None:
         raise ValueError("give either --workers (a local cluster) or --cluster (a running "
                          "scheduler), not both")
     if workers is not None and workers < 1:
         raise ValueError(f"--workers must be at least 1, got {workers}")
+    if address is not None:
+        check_address(address)
+
+
+def check_worker_count(workers: int | None) -> None:
+    """Refuse (`ValueError` naming `--workers` and the number this machine holds) more
+    workers than `max_workers`: the commands' cap; a library caller may oversubscribe."""
     if workers is not None and workers > (most := max_workers()):
         raise ValueError(f"--workers {workers}: this machine can hold at most {most} worker "
                          f"processes (one per CPU this process may use, "
                          f"{memory.format_size(WORKER_BYTES)} of memory each)")
-    if address is not None:
-        check_address(address)
 
 
 def worker_environment(workers: int, threads: int | None = None) -> dict[str, str]:
