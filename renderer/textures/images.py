@@ -18,7 +18,8 @@ a = c1`; three give `rgb, a = 1`; four are `rgba`.
 channels) gives the bytes decoding will take (`decode_bytes`), and `read_texture` refuses
 (`common.memory.MemoryLimitError`, naming the file, its size and the limit: the memory
 available, or `--max-memory`) a texture that does not fit beside the textures already held
-(`held`). Texels are decoded to float32, the precision the renderer uses.
+(`held`). Texels are decoded to float32, the precision the renderer uses, strip by strip of
+rows (`STRIP_TEXELS`), so that only the result grows with the image.
 
 **Layout**: `texels (H, W, 4)` with row 0 at the top of the image, which is `t = 1` of the
 texture coordinates (`renderer.textures` does the flip); `wrap` holds the file's own wrap
@@ -39,10 +40,17 @@ from common.exr import read_exr
 COLOR_SPACES = ("auto", "raw", "sRGB")
 FILE_CHANNEL_BYTES = 8
 """Per texel and channel of the file while it decodes: the reader's own buffer of the stored
-values (up to 4 bytes) and OpenImageIO's float32 copy of them."""
-TEXEL_BYTES = 16 + 36
-"""Per texel of the decoded texture: the float32 RGBA result, and for an sRGB file the float32
-RGB buffers of OpenImageIO's colour conversion (its source, result and copy back)."""
+values (OpenImageIO keeps a PNG's whole image; OpenEXR gives float32 channels) and, for an
+OpenEXR file, the float32 RGB image stacked from them."""
+TEXEL_BYTES = 16
+"""Per texel of the decoded texture: the float32 RGBA result, written strip by strip."""
+STRIP_TEXELS = 1 << 20
+"""Texels decoded at a time: each strip of rows is read as float32, expanded to RGBA and
+converted from sRGB on its own (a per-texel operation), so the conversion's buffers stay this
+small whatever the image's size."""
+STRIP_BYTES = STRIP_TEXELS * (16 + 16 + 36)
+"""A strip's buffers: the float32 read (up to 4 channels), its RGBA expansion, and the
+float32 RGB buffers of OpenImageIO's colour conversion (its source, result and copy back)."""
 HELD_COPIES = 3
 """Copies of a decoded texture a scene holds until it renders: the decoded image, the
 concatenation of every image (`renderer.textures.evaluation`) and its copy on the device."""
@@ -91,8 +99,15 @@ def _srgb_to_linear(oiio, rgb: np.ndarray) -> np.ndarray:
     return np.asarray(out.get_pixels(oiio.FLOAT), np.float32).reshape(h, w, 3)
 
 
-def _read_oiio(path: str):
-    """`(pixels (H, W, C) float32, file is tagged sRGB, wrap modes)` through OpenImageIO."""
+def _strips(height: int, width: int):
+    """The `(first, end)` rows of the strips of `STRIP_TEXELS` texels (at least one row)."""
+    rows = max(1, STRIP_TEXELS // max(width, 1))
+    return [(y, min(y + rows, height)) for y in range(0, height, rows)]
+
+
+def _oiio_pixels(path: str):
+    """`(height, width, channels, rows(first, end) -> (rows, W, C) float32, file is tagged
+    sRGB, wrap modes, close)` of a file through OpenImageIO, decoded strip by strip."""
     import OpenImageIO as oiio
 
     config = oiio.ImageSpec()
@@ -100,18 +115,20 @@ def _read_oiio(path: str):
     inp = oiio.ImageInput.open(path, config)
     if inp is None:
         raise TextureFileError(f"{path}: {oiio.geterror().strip() or 'cannot be opened'}")
-    try:
-        spec = inp.spec()
-        pixels = inp.read_image(0, 0, 0, spec.nchannels, oiio.FLOAT)
+    spec = inp.spec()
+
+    def rows(first: int, end: int) -> np.ndarray:
+        pixels = inp.read_scanlines(0, 0, spec.y + first, spec.y + end, 0, 0, spec.nchannels,
+                                    oiio.FLOAT)
         if pixels is None:
             raise TextureFileError(f"{path}: {inp.geterror().strip() or 'cannot be decoded'}")
-    finally:
-        inp.close()
-    pixels = np.asarray(pixels, np.float32).reshape(spec.height, spec.width, spec.nchannels)
+        return np.asarray(pixels, np.float32).reshape(end - first, spec.width, spec.nchannels)
+
     tagged = "srgb" in spec.get_string_attribute("oiio:ColorSpace").lower()
     wraps = [_FILE_WRAPS.get(m.strip()) for m in spec.get_string_attribute("wrapmodes").split(",")]
     wrap = (wraps + [None, None])[:2] if any(wraps) else [None, None]
-    return pixels, tagged, (wrap[0], wrap[1] if wrap[1] else wrap[0])
+    return (spec.height, spec.width, spec.nchannels, rows, tagged,
+            (wrap[0], wrap[1] if wrap[1] else wrap[0]), inp.close)
 
 
 def image_header(path: str) -> tuple[int, int, int]:
@@ -132,7 +149,7 @@ def image_header(path: str) -> tuple[int, int, int]:
 def decode_bytes(width: int, height: int, channels: int) -> float:
     """Estimated peak bytes of decoding a `width × height` file of `channels` channels (the
     constants above)."""
-    return float(width) * height * (FILE_CHANNEL_BYTES * channels + TEXEL_BYTES)
+    return float(width) * height * (FILE_CHANNEL_BYTES * channels + TEXEL_BYTES) + STRIP_BYTES
 
 
 def read_texture(path, color_space: str = "auto", *, held: float = 0.0,
@@ -156,19 +173,25 @@ def read_texture(path, color_space: str = "auto", *, held: float = 0.0,
                  f"the {role} {path} ({width}×{height} pixels, {channels} channels{already})")
     if path.lower().endswith(".exr"):
         try:
-            pixels, tagged, wrap = read_exr(path).rgb, False, (None, None)
+            rgb = read_exr(path).rgb
         except Exception as exc:  # noqa: BLE001 - any reader failure names the file
             raise TextureFileError(f"{path}: {exc}") from None
+        height, width, channels, tagged, wrap = *rgb.shape, False, (None, None)
+        rows, close = (lambda first, end: rgb[first:end]), (lambda: None)
     else:
-        pixels, tagged, wrap = _read_oiio(path)
-    if pixels.size == 0 or not 1 <= pixels.shape[2] <= 4:
-        raise TextureFileError(f"{path}: {pixels.shape[2]} channels; 1 to 4 are supported"
-                               if pixels.size else f"{path}: the image is empty")
-    channels = pixels.shape[2]
-    srgb = color_space == "sRGB" or (color_space == "auto" and tagged and channels >= 3)
-    texels = expand_channels(pixels)
-    if srgb:
-        import OpenImageIO as oiio
+        height, width, channels, rows, tagged, wrap, close = _oiio_pixels(path)
+    try:
+        if height * width == 0 or not 1 <= channels <= 4:
+            raise TextureFileError(f"{path}: {channels} channels; 1 to 4 are supported"
+                                   if height * width else f"{path}: the image is empty")
+        srgb = color_space == "sRGB" or (color_space == "auto" and tagged and channels >= 3)
+        texels = np.empty((height, width, 4), np.float32)
+        for first, end in _strips(height, width):
+            texels[first:end] = expand_channels(rows(first, end))
+            if srgb:
+                import OpenImageIO as oiio
 
-        texels[..., :3] = _srgb_to_linear(oiio, texels[..., :3])
-    return TextureImage(np.ascontiguousarray(texels, np.float32), channels, srgb, wrap)
+                texels[first:end, :, :3] = _srgb_to_linear(oiio, texels[first:end, :, :3])
+    finally:
+        close()
+    return TextureImage(texels, channels, srgb, wrap)
