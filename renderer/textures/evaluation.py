@@ -165,7 +165,8 @@ class TextureSet(eqx.Module):
             return jnp.asarray(np.stack(rows).astype(dtype))
 
         return cls(
-            texels=jnp.asarray(np.concatenate([im.reshape(-1, 4) for im in images])),
+            texels=jnp.asarray(np.concatenate([im.reshape(-1, 4) for im in images])
+                               if len(images) > 1 else images[0].reshape(-1, 4)),
             offset=jnp.asarray((np.cumsum(sizes) - sizes).astype(np.int32)),
             width=jnp.asarray([im.shape[1] for im in images], jnp.int32),
             height=jnp.asarray([im.shape[0] for im in images], jnp.int32),

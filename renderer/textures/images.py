@@ -52,8 +52,9 @@ STRIP_BYTES = STRIP_TEXELS * (16 + 16 + 36)
 """A strip's buffers: the float32 read (up to 4 channels), its RGBA expansion, and the
 float32 RGB buffers of OpenImageIO's colour conversion (its source, result and copy back)."""
 HELD_COPIES = 3
-"""Copies of a decoded texture a scene holds until it renders: the decoded image, the
-concatenation of every image (`renderer.textures.evaluation`) and its copy on the device."""
+"""Copies of a decoded texture a scene holds until it renders, at most: the decoded image,
+the concatenation of the scene's images (`renderer.textures.evaluation`; none for a single
+image) and its copy on the device."""
 _FILE_WRAPS = {"black": "black", "clamp": "clamp", "periodic": "repeat", "mirror": "mirror"}
 
 
