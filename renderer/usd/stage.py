@@ -52,6 +52,7 @@ from typing import NamedTuple
 import numpy as np
 from pxr import Sdf, Tf, Usd, UsdGeom, UsdLux, UsdShade
 
+from common.memory import MemoryLimitError
 from renderer.scene import Geometry, Instances, MeshLights, Scene, StageInfo
 from renderer.usd import geometry as usd_geometry
 from renderer.usd import lights as usd_lights
@@ -116,6 +117,26 @@ def open_stage(path, log: WarningLog | None = None) -> Usd.Stage:
     if stage is None:
         raise StageError(f"USD cannot open {path}")
     return stage
+
+
+def stage_files(path) -> list[Path]:
+    """Every file a stage reads: its root, the layers it composes (sublayers, references,
+    payloads) and the assets they name (textures, MaterialX documents), as
+    `UsdUtils.ComputeAllDependencies` finds them; for the commands' output checks
+    (`common.outputs`), so that no output overwrites a file the stage is made of. Just the
+    root for a file USD cannot open (loading it says why)."""
+    from pxr import UsdUtils
+
+    files = [Path(path)]
+    if not os.path.isfile(path):
+        return files
+    try:
+        layers, assets, unresolved = UsdUtils.ComputeAllDependencies(os.fspath(path))
+    except Tf.ErrorException:
+        return files
+    files += [Path(layer.realPath) for layer in layers if layer.realPath]
+    files += [Path(str(a)) for a in (*assets, *unresolved) if os.path.isfile(str(a))]
+    return list(dict.fromkeys(files))
 
 
 def load_stage(
@@ -206,6 +227,8 @@ class _Loader:
                     it.PruneChildren()
                 elif self._visit(prim):
                     it.PruneChildren()
+            except MemoryLimitError:  # work refused (a texture too large): the whole load
+                raise
             except Exception as exc:  # noqa: BLE001 - one bad prim must not stop the load
                 self.log.add(
                     f"prim could not be read ({type(exc).__name__}: {exc}); skipped", prim.GetPath()
