@@ -174,21 +174,33 @@ class Dielectric(AbstractFresnel):
         return jnp.broadcast_to(r[..., None], jnp.shape(r) + (3,))
 
 
+CONDUCTOR_ETA = Positive(1e-7, 1e7)
+"""Domain of `Conductor.eta`: `from_reflectivity` gives `n_min = (1-r)/(1+r)` down to 5e-7
+and `n_max = (1+√r)/(1-√r)` up to 4e6 at its reflectivity clip `1 - 1e-6` (float32)."""
+CONDUCTOR_K = Positive(1e-3, 1e7)
+"""Domain of `Conductor.k`: `from_reflectivity` floors `k` at 1e-3 and reaches 2e6 near
+`r = 1`."""
+
+
 class Conductor(AbstractFresnel):
     """Exact unpolarised Fresnel reflectance of a conductor with complex IOR `eta + i k`.
 
     The formula is the one of Mitsuba 3's `fresnel_conductor` (after Pharr et al.), so that
-    values agree with `roughconductor` to float32 rounding. Unlike the other terms, traced
-    `eta` and `k` are not clipped into the table's range: `from_reflectivity` maps every
-    reflectivity and edge tint to a valid complex index, which near `r = 1` lies beyond it.
+    values agree with `roughconductor` to float32 rounding. The domain of `eta` and `k`
+    (`CONDUCTOR_ETA`, `CONDUCTOR_K`) is every index that `from_reflectivity` reaches for a
+    reflectivity and an edge tint in [0, 1]: near `r = 1` that is far beyond any real metal
+    (`eta` up to 4e6), but a conductor model fitted to the edge of its parameters' box must
+    build (a narrower domain refused fits that ended with an edge tint at 0). Traced `eta`
+    and `k` are not clipped: a clip would zero their gradient in the fitted reflectivity and
+    edge tint.
     """
 
     eta: Float[Array, "... 3"] = eqx.field(converter=as_float_array)
     k: Float[Array, "... 3"] = eqx.field(converter=as_float_array)
 
     params: ClassVar = (
-        ParamSpec("eta", (3,), Positive(1e-3, 50.0), 0.2, "real part of the complex IOR"),
-        ParamSpec("k", (3,), Positive(1e-3, 50.0), 3.0, "imaginary part of the complex IOR"),
+        ParamSpec("eta", (3,), CONDUCTOR_ETA, 0.2, "real part of the complex IOR"),
+        ParamSpec("k", (3,), CONDUCTOR_K, 3.0, "imaginary part of the complex IOR"),
     )
 
     @classmethod
@@ -221,8 +233,8 @@ class Conductor(AbstractFresnel):
         """MaterialX's `artistic_ior` node: Gulbrandsen 2014 with the linear rule
         `n = lerp(n_max, n_min, edge_color)` and `r` clamped to [0, 0.99], as MaterialX's
         `mx_artistic_ior` computes it (Autodesk Standard Surface's metal, and the metallic
-        part of MaterialX's UsdPreviewSurface graph). `n` and `k` are clipped to this class's
-        domain (at most 50: only bright metals with an edge colour near 0 reach it; `k` is
+        part of MaterialX's UsdPreviewSurface graph). `n` and `k` are clipped to [1e-3, 50]
+        (only bright metals with an edge colour near 0 reach 50; `k` is
         computed from the clipped `n`, so the normal reflectance stays `r` unless `k` is
         clipped too). Host-side or traceable."""
         r = jnp.clip(as_float_array(reflectivity), 0.0, 0.99)

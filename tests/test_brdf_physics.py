@@ -311,7 +311,15 @@ BOUNDS = {
     "ior-low": ("Conductor.eta",
                 lambda v: brdf.GGX(0.3, fresnel=brdf.Conductor(np.full(3, v, np.float32),
                                                                np.full(3, 50.0, np.float32))),
-                np.float32(1e-3), -1),
+                np.float32(1e-7), -1),
+    "ior-high": ("Conductor.eta",
+                 lambda v: brdf.GGX(0.3, fresnel=brdf.Conductor(np.full(3, v, np.float32),
+                                                                np.full(3, 50.0, np.float32))),
+                 np.float32(1e7), 1),
+    "k-high": ("Conductor.k",
+               lambda v: brdf.GGX(0.3, fresnel=brdf.Conductor(np.full(3, 1.0, np.float32),
+                                                              np.full(3, v, np.float32))),
+               np.float32(1e7), 1),
 }
 
 
@@ -331,6 +339,21 @@ def test_documented_bounds_are_valid_in_float32(case, rng):
     beyond = np.nextafter(np.float32(bound), np.float32(side * np.inf))
     with pytest.raises(ValueError, match=re.escape(f"'{name}'")):
         build(beyond)
+
+
+@pytest.mark.parametrize("name", ["ggx-conductor", "beckmann-conductor"])
+def test_conductor_models_build_on_every_edge_of_their_box(name, rng):
+    """A fit can end anywhere in `[0, 1]` for the reflectivity and the edge tint (on a bound
+    included): the model builds there, concretely, and evaluates to finite values. A bright
+    metal with its edge tint at 0 has `eta = (1 + √r) / (1 - √r)`, 78 at `r = 0.95`."""
+    spec = brdf.get_model(name)
+    wi, wo = random_hemisphere(rng, 64), random_hemisphere(rng, 64)
+    for r in (0.0, 0.5, 0.95, 0.999, 1.0):
+        for g in (0.0, 0.5, 1.0):
+            model = spec(alpha=np.float32(0.2), reflectivity=np.full(3, r, np.float32),
+                         edge_tint=np.full(3, g, np.float32))
+            f, _ = eval_pdf_eager(model, wi, wo)
+            assert np.all(np.isfinite(np.asarray(f))), (r, g)
 
 
 def test_sum_needs_two_lobes():
