@@ -273,3 +273,29 @@ def test_convert_command(tmp_path):
     assert r.exit_code == 2 and "cannot tell the format" in _text(r)
     r = runner.invoke(app, ["convert", str(tmp_path / "none.npz"), str(tmp_path / "c.csv")])
     assert r.exit_code == 1 and "none.npz: no such samples file" in r.output
+
+
+def test_fit_whose_optimum_lies_outside_the_domain_ends_on_the_bound_and_is_written(tmp_path):
+    """Samples 15 % brighter than any conductor with reflectivity 0.95 and edge tint 0 can
+    be: the unconstrained optimum has a reflectivity above 1. The fit ends on the bound
+    (within the domain), says so in `on_bound`, and its results, JSON and USD layer, are
+    written (a conductor at that edge of the box has `eta` near 80, which the model once
+    refused, losing the fit)."""
+    from brdf import GGX, Conductor
+
+    plan = plans.uniform(2000, seed=3)
+    model = GGX(0.2, fresnel=Conductor.from_reflectivity(np.full(3, 0.95, np.float32),
+                                                         np.zeros(3, np.float32)))
+    value = 1.15 * np.asarray(model.eval(plan.wi.astype(np.float32), plan.wo.astype(np.float32)))
+    path = tmp_path / "bright.npz"
+    save(Samples(plan.wi, plan.wo, value, plan.weight, {"source": path.name}), path)
+    out, usd = tmp_path / "fits.json", tmp_path / "fitted.usda"
+    r = runner.invoke(app, ["fit", str(path), "--model", "ggx-conductor", "--starts", "2",
+                            "-o", str(out), "--usd", str(usd), "--no-progress"])
+    assert r.exit_code == 0, r.output
+    (result,) = load_results(out)
+    assert {f"reflectivity[{i}]" for i in range(3)} <= set(result.on_bound), result.summary()
+    assert np.all(np.asarray(result.params["reflectivity"]) <= 1.0)
+    assert np.all(np.asarray(result.params["reflectivity"]) > 0.99), result.summary()
+    result.brdf()  # the model accepts what the fit reports
+    assert 'info:id = "brdf:ggx-conductor"' in usd.read_text()

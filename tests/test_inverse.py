@@ -201,6 +201,39 @@ def test_start_far_from_truth_is_worse_than_the_fit(scene, tree, recovered):
     assert fit.losses["rel"] < 0.5 * start_rel
 
 
+def test_fit_whose_optimum_lies_outside_the_domain_ends_on_the_bound_and_is_written(
+        scene, tree, tmp_path):
+    """A target 30 % brighter than the project's render of Clay at albedo (0.9, 0.3, 0.2)
+    and Aluminium at reflectivity 0.95 and edge tint 0: Clay's red albedo would be 1.17 and
+    the conductor's reflectivity above 1. `fit_image_file` (the library function of
+    `brdf-scene fit-image`) ends with both on their bound, flags them in `on_bound`, and
+    writes the results and the USD layer (a conductor at that edge of its box has `eta`
+    far above 50, which the model once refused after the solve, losing the whole fit)."""
+    from common.exr import write_exr
+    from renderer.inverse.workflow import fit_image_file
+
+    options = ImageFitOptions(mode="direct+shadows", spp=8, seed=1, rounds=2, check_spp=16,
+                              check_batches=3)
+    unknowns = Unknowns.of(scene, [CLAY, ALUMINIUM], ["lambert", "ggx-conductor"])
+    truth = {CLAY: {"albedo": [0.9, 0.3, 0.2]},
+             ALUMINIUM: {"alpha": 0.25, "reflectivity": [0.95] * 3, "edge_tint": [0.0] * 3}}
+    target = _target(scene, tree, unknowns, truth, options, spp=64, seed=99)
+    write_exr(tmp_path / "bright.exr", 1.3 * target.image)
+    out = tmp_path / "fits.json"
+    fit_image_file(SCENE, tmp_path / "bright.exr", [CLAY, ALUMINIUM],
+                   ["lambert", "ggx-conductor"], out, options=options,
+                   usd=tmp_path / "fitted.usda", gonio=False)
+    clay, metal = load_results(out)
+    assert "albedo[0]" in clay.on_bound and clay.params["albedo"][0] <= 1.0, clay.summary()
+    assert abs(clay.params["albedo"][0] - 1.0) < 1e-3, clay.summary()
+    high = [i for i, r in enumerate(metal.params["reflectivity"]) if r > 0.999]
+    assert high and {f"reflectivity[{i}]" for i in high} <= set(metal.on_bound), metal.summary()
+    metal.brdf()  # the model accepts what the fit reports
+    fitted = load_stage(tmp_path / "fitted.usda").scene
+    (aluminium,) = [m for m in fitted.materials if m.name == ALUMINIUM]
+    assert np.all(np.isfinite(np.asarray(aluminium.model.fresnel.eta)))
+
+
 # -------------------------------------------------------------------------------------------
 # targets and masks
 # -------------------------------------------------------------------------------------------
