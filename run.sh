@@ -4,6 +4,9 @@
 #   ./run.sh test   set up (if needed) and run the whole test suite, in up to 4 processes
 #                   (pytest-xdist, one test file per process at a time: compiles run in
 #                   parallel, a file's compiled functions stay shared; 13 -> 6.6 min on 2 cores)
+#   ./run.sh bench  set up (if needed) and run every benchmark in sequence (--quick: their
+#                   quick forms; --only NAME...: some of them), writing
+#                   benchmarks/results/<commit>.json (benchmarks/suite.py)
 # Set-up: a local virtual environment in .venv (created and reused), the package installed
 # editable with its dev extra (reinstalled when pyproject.toml changes), and Debian's libllvm19
 # for Mitsuba's llvm variants when running as root with apt and no libLLVM >= 16 is present.
@@ -44,6 +47,7 @@ shift || true
 case "$cmd" in
     demo) setup; exec .venv/bin/python -m renderer.compare.demo "$@" ;;
     test) setup; exec .venv/bin/python -m pytest -q -n auto --maxprocesses 4 --dist loadfile "$@" ;;
+    bench) setup; exec .venv/bin/python benchmarks/suite.py "$@" ;;
     setup) setup ;;
-    *) echo "usage: ./run.sh demo|test|setup [args...]" >&2; exit 2 ;;
+    *) echo "usage: ./run.sh demo|test|bench|setup [args...]" >&2; exit 2 ;;
 esac

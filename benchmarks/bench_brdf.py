@@ -11,27 +11,28 @@ float32, CPU):
   Dr.Jit arrays, after warm-up (the JIT kernel is cached), timed to `dr.eval` plus
   `dr.sync_thread`; and once more including the conversion from and to NumPy.
 
-Each figure is the best of `--repeats` runs, in evaluations per second (the best, not the
-median: the machines this runs on are shared, and other processes only ever slow a run
-down); `ratio` is JAX over Mitsuba (without conversion), and the top-level `ratio` is GGX's. As a check that both
-sides compute the same thing, `max_rel_diff` is the largest relative difference of the two
-values (Mitsuba's cosine divided out) where Mitsuba's exceeds 1e-6 of its maximum.
+Each side is timed once per repetition, the two sides interleaved (ours, Mitsuba, ours,
+Mitsuba, ...: `conditions.interleaved`, `--repeats` rounds, at least 3), after one warm-up
+call each. The throughputs are the best repetition's, in evaluations per second (other
+processes only ever slow a run down); `ratio` is JAX over Mitsuba (without conversion) per
+repetition, reported as median, min and max (`conditions.spread`, flagged above 20 %
+spread), and the top-level `ratio` is GGX's. As a check that both sides compute the same
+thing, `max_rel_diff` is the largest relative difference of the two values (Mitsuba's
+cosine divided out) where Mitsuba's exceeds 1e-6 of its maximum.
 
-Prints one JSON object. Usage: `python benchmarks/bench_brdf.py [--pairs N] [--repeats R]`.
+Prints one JSON object with the run's `conditions`. Usage: `python benchmarks/bench_brdf.py
+[--pairs N] [--repeats R] [--quick]` (`--quick`: 200,000 pairs, 3 repetitions).
 """
 
 from __future__ import annotations
 
 import argparse
-import json
-import os
-import platform
-import time
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+from conditions import Conditions, interleaved, ratio_spread, timed
 
 import brdf
 from brdf.mitsuba.presets import conductor_preset
@@ -82,40 +83,29 @@ def models() -> dict:
     }
 
 
-def best_time(fn, repeats: int) -> float:
-    """The shortest of `repeats` timed calls of `fn`, after one warm-up call (compilation,
-    kernel caches, allocations)."""
-    fn()
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return min(times)
-
-
 @eqx.filter_jit
 def _eval(model, wi, wo):
     return model.eval(wi, wo)
 
 
-def bench_jax(model, wi, wo, repeats: int) -> tuple[dict, np.ndarray]:
-    n = wi.shape[0]
+def jax_runs(model, wi, wo) -> tuple[dict, np.ndarray]:
+    """Our timed calls (`conditions.timed`): on arrays already on the device, and with the
+    conversion from and to NumPy; and the values."""
     wi_d, wo_d = jnp.asarray(wi), jnp.asarray(wo)
-    on_device = best_time(lambda: _eval(model, wi_d, wo_d).block_until_ready(), repeats)
-    with_numpy = best_time(
-        lambda: np.asarray(_eval(model, jnp.asarray(wi), jnp.asarray(wo))), repeats
-    )
-    stats = {"jax_evals_per_s": n / on_device, "jax_evals_per_s_with_numpy": n / with_numpy}
-    return stats, np.asarray(_eval(model, wi_d, wo_d))
+    runs = {
+        "jax": timed(lambda: _eval(model, wi_d, wo_d).block_until_ready()),
+        "jax_with_numpy": timed(lambda: np.asarray(_eval(model, jnp.asarray(wi),
+                                                         jnp.asarray(wo)))),
+    }
+    return runs, np.asarray(_eval(model, wi_d, wo_d))
 
 
-def bench_mitsuba(plugin: dict, wi, wo, repeats: int) -> tuple[dict, np.ndarray]:
-    """Mitsuba's `eval` in its convention: its `wo` is our `wi` (light), `si.wi` our `wo`."""
+def mitsuba_runs(plugin: dict, wi, wo) -> tuple[dict, np.ndarray]:
+    """Mitsuba's timed calls of `eval` in its convention (its `wo` is our `wi`, the light;
+    `si.wi` our `wo`), as `jax_runs`; and the values with its cosine divided out."""
     mi = mitsuba()
     import drjit as dr
 
-    n = wi.shape[0]
     bsdf = mi.load_dict(plugin)
     ctx = mi.BSDFContext()
 
@@ -133,15 +123,12 @@ def bench_mitsuba(plugin: dict, wi, wo, repeats: int) -> tuple[dict, np.ndarray]
     light, view = vector(wi), vector(wo)
     dr.eval(light, view)
     dr.sync_thread()
-    on_device = best_time(lambda: run(light, view), repeats)
-    with_numpy = best_time(lambda: np.array(run(vector(wi), vector(wo))), repeats)
-    value = np.array(run(light, view), dtype=np.float64).T
-    f = value / np.maximum(wi[:, 2:3], 1e-30)
-    stats = {
-        "mitsuba_evals_per_s": n / on_device,
-        "mitsuba_evals_per_s_with_numpy": n / with_numpy,
+    runs = {
+        "mitsuba": timed(lambda: run(light, view)),
+        "mitsuba_with_numpy": timed(lambda: np.array(run(vector(wi), vector(wo)))),
     }
-    return stats, f
+    value = np.array(run(light, view), dtype=np.float64).T
+    return runs, value / np.maximum(wi[:, 2:3], 1e-30)
 
 
 def max_rel_diff(ours: np.ndarray, ref: np.ndarray) -> float:
@@ -149,44 +136,56 @@ def max_rel_diff(ours: np.ndarray, ref: np.ndarray) -> float:
     return float(np.max(np.abs(ours[big] - ref[big]) / ref[big]))
 
 
-def main(pairs: int = 1_000_000, repeats: int = 10) -> dict:
+THROUGHPUT = {"jax": "jax_evals_per_s", "jax_with_numpy": "jax_evals_per_s_with_numpy",
+              "mitsuba": "mitsuba_evals_per_s",
+              "mitsuba_with_numpy": "mitsuba_evals_per_s_with_numpy"}
+"""The JSON key of each timed call's best throughput."""
+
+
+def bench_model(model, plugin, wi, wo, repeats: int) -> dict:
+    """One model's throughputs, and with a Mitsuba plugin the interleaved ratio."""
+    n = wi.shape[0]
+    runs, ours = jax_runs(model, wi, wo)
+    theirs = None
+    if plugin is not None:
+        more, theirs = mitsuba_runs(plugin, wi, wo)
+        runs |= more
+    seconds = interleaved(runs, repeats, warmup=True)
+    stats = {THROUGHPUT[name]: round(n / min(times)) for name, times in seconds.items()}
+    if theirs is not None:
+        stats["ratio"] = ratio_spread(seconds["mitsuba"], seconds["jax"])
+        stats["max_rel_diff"] = float(f"{max_rel_diff(ours, theirs):.3g}")
+    return stats
+
+
+def main(pairs: int, repeats: int, quick: bool) -> dict:
+    conditions = Conditions.start()
     mi = mitsuba()
     import drjit as dr
 
     wi, wo = direction_pairs(pairs)
-    results = {}
-    for name, (model, plugin) in models().items():
-        stats, ours = bench_jax(model, wi, wo, repeats)
-        if plugin is not None:
-            mi_stats, theirs = bench_mitsuba(plugin, wi, wo, repeats)
-            stats |= mi_stats
-            stats["ratio"] = stats["jax_evals_per_s"] / stats["mitsuba_evals_per_s"]
-            stats["max_rel_diff"] = max_rel_diff(ours, theirs)
-        results[name] = {
-            k: float(f"{v:.3g}") if k in ("ratio", "max_rel_diff") else round(v)
-            for k, v in stats.items()
-        }
-    return {
+    results = {name: bench_model(model, plugin, wi, wo, repeats)
+               for name, (model, plugin) in models().items()}
+    return conditions.emit({
         "benchmark": "bench_brdf",
+        "quick": quick,
         "pairs": pairs,
         "repeats": repeats,
         "ratio": results["ggx"]["ratio"],
         "models": results,
         "machine": {
-            "cpu": platform.processor() or platform.machine(),
-            "cores": os.cpu_count(),
-            "jax": jax.__version__,
             "jax_backend": jax.default_backend(),
-            "mitsuba": mi.__version__,
             "mitsuba_variant": mi.variant(),
             "drjit_threads": dr.thread_count(),
         },
-    }
+    })
 
 
 if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--pairs", type=int, default=1_000_000)
-    parser.add_argument("--repeats", type=int, default=10)
+    parser.add_argument("--pairs", type=int, default=None, help="default 1,000,000")
+    parser.add_argument("--repeats", type=int, default=None, help="default 10 (at least 3)")
+    parser.add_argument("--quick", action="store_true", help="200,000 pairs, 3 repetitions")
     args = parser.parse_args()
-    print(json.dumps(main(args.pairs, args.repeats)))
+    main(args.pairs or (200_000 if args.quick else 1_000_000),
+         args.repeats or (3 if args.quick else 10), args.quick)

@@ -7,13 +7,19 @@
   one cold job (scene load, pixel geometry, kernel compile, 8 renders, pixels to samples).
   Target < 10 s.
 
-Run: `.venv/bin/python benchmarks/bench_gonio.py`
+No ratio is compared, so nothing is interleaved; the JSON carries the run's `conditions`
+(`benchmarks/conditions.py`).
+
+Run: `.venv/bin/python benchmarks/bench_gonio.py [--quick]` (`--quick`: best of 3 in eval
+mode, and 4 lights at 128 x 128 and 4 spp in image mode, whose target is then not tested)
 """
 
 from __future__ import annotations
 
-import json
+import argparse
 import time
+
+from conditions import Conditions
 
 from fitting import gonio
 
@@ -21,12 +27,12 @@ GOLD = {"type": "roughconductor", "distribution": "ggx", "alpha": 0.1, "material
 PAIRS = 100_000
 
 
-def bench_eval() -> dict:
+def bench_eval(runs: int) -> dict:
     start = time.perf_counter()
     gonio.measure(GOLD, mode="eval", plan="uniform", count=PAIRS, seed=0)
     first = time.perf_counter() - start
     times = []
-    for seed in range(1, 6):
+    for seed in range(1, runs + 1):
         start = time.perf_counter()
         samples = gonio.measure(GOLD, mode="eval", plan="uniform", count=PAIRS, seed=seed).samples
         times.append(time.perf_counter() - start)
@@ -34,6 +40,7 @@ def bench_eval() -> dict:
     return {
         "pairs": len(samples),
         "first_s": round(first, 4),
+        "runs": runs,
         "best_s": round(best, 4),
         "samples_per_s": round(len(samples) / best),
         "target_samples_per_s": 1_000_000,
@@ -41,29 +48,35 @@ def bench_eval() -> dict:
     }
 
 
-def bench_image() -> dict:
+def bench_image(lights: int, resolution: int, spp: int) -> dict:
     start = time.perf_counter()
-    m = gonio.measure(GOLD, mode="image", lights=8, resolution=256, spp=16, seed=0, progress=False)
+    m = gonio.measure(GOLD, mode="image", lights=lights, resolution=resolution, spp=spp, seed=0,
+                      progress=False)
     seconds = time.perf_counter() - start
+    full = (lights, resolution, spp) == (8, 256, 16)
     return {
-        "lights": 8,
-        "resolution": 256,
-        "spp": 16,
+        "lights": lights,
+        "resolution": resolution,
+        "spp": spp,
         "samples": len(m.samples),
         "seconds": round(seconds, 3),
         "samples_per_s": round(len(m.samples) / seconds),
         "target_s": 10.0,
-        "meets_target": seconds < 10.0,
+        "meets_target": seconds < 10.0 if full else None,
     }
 
 
 def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--quick", action="store_true", help="fewer runs, a smaller image job")
+    args = parser.parse_args()
+    conditions = Conditions.start()
     from brdf.mitsuba.runtime import variant
 
-    result = {"benchmark": "gonio", "mitsuba_variant": variant()}
-    result["eval"] = bench_eval()
-    result["image"] = bench_image()
-    print(json.dumps(result))
+    result = {"benchmark": "gonio", "quick": args.quick, "mitsuba_variant": variant()}
+    result["eval"] = bench_eval(3 if args.quick else 5)
+    result["image"] = bench_image(*((4, 128, 4) if args.quick else (8, 256, 16)))
+    conditions.emit(result)
 
 
 if __name__ == "__main__":

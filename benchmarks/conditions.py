@@ -157,13 +157,13 @@ def timed(fn: Callable[[], Any]) -> Callable[[], float]:
     return run
 
 
-def flagged_spreads(result: Any, path: str = "") -> list[str]:
-    """JSON Pointer-like paths of every `spread` object in `result` whose spread is
+def flagged_spreads(result: Any, path: str = "") -> list[tuple[str, Mapping]]:
+    """`(JSON Pointer, object)` of every `spread` object in `result` whose spread is
     flagged."""
     found = []
     if isinstance(result, Mapping):
         if result.get("spread_flagged") is True:
-            found.append(path or "/")
+            found.append((path or "/", result))
         for key, value in result.items():
             found += flagged_spreads(value, f"{path}/{key}")
     elif isinstance(result, list):
@@ -202,8 +202,9 @@ class Conditions:
         """The `conditions` object (module docstring); the flagged spreads of `result` are
         added to its warnings."""
         warnings = list(self.warnings)
-        for path in flagged_spreads(result or {}):
-            message = f"{path}: spread above {SPREAD_LIMIT:.0%} or fewer than {REPEATS} runs"
+        for path, figure in flagged_spreads(result or {}):
+            message = (f"{path}: spread {figure['spread']:.0%} over {figure['repetitions']} "
+                       f"runs (flagged above {SPREAD_LIMIT:.0%} or under {REPEATS} runs)")
             print(f"[{Path(sys.argv[0]).name}] warning: {message}", file=sys.stderr,
                   flush=True)
             warnings.append(message)

@@ -1,0 +1,149 @@
+"""Run every benchmark in sequence and keep their JSON in `benchmarks/results/<commit>.json`.
+
+`./run.sh bench [--quick] [--only NAME ...]` calls this module. Each entry of `SUITE` runs as
+its own process (`python benchmarks/<script> [args] [--quick]`: a fresh interpreter, so one
+benchmark's compiled kernels and threads do not carry into the next), one after the other so
+that no two compete for the CPUs. Its standard output must be one JSON object
+(`conditions.Conditions.emit`); its standard error goes to the terminal.
+
+A benchmark that fails (non-zero exit, no JSON, past `--timeout`) is recorded with its exit
+status and the tail of its error output, and the suite goes on; the command exits 1 when any
+failed. The results file is written once, at the end, atomically
+(`common.atomic.atomic_path`): `{"commit", "dirty", "quick", "started_utc",
+"finished_utc", "load_average_before", "load_average_after", "benchmarks": {name: {"script",
+"argv", "ok", "seconds", "result" | "error"}}}`. With `--only`, the named benchmarks replace
+theirs in the file of the same commit and the others are kept, so that a suite can be run
+one benchmark at a time.
+
+The file is named by the commit checked out (12 hex digits); `dirty` says that tracked files
+differed from it. `benchmarks/report.py` turns the newest file into the table of
+`docs/benchmarks.md`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import datetime
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from conditions import ROOT, git_commit, load_average
+
+from common.atomic import atomic_path
+
+RESULTS = ROOT / "benchmarks" / "results"
+
+
+@dataclasses.dataclass(frozen=True)
+class Entry:
+    """One benchmark of the suite: its name in the results, its script and arguments."""
+
+    name: str
+    script: str
+    args: tuple[str, ...] = ()
+
+    def argv(self, quick: bool) -> list[str]:
+        return [sys.executable, str(ROOT / "benchmarks" / self.script), *self.args,
+                *(["--quick"] if quick else [])]
+
+
+SUITE = (
+    Entry("gonio", "bench_gonio.py"),
+    Entry("brdf", "bench_brdf.py"),
+    Entry("fit", "bench_fit.py"),
+    Entry("startup", "bench_startup.py"),
+    Entry("measured", "bench_measured.py"),
+    Entry("raycast", "bench_raycast.py"),
+    Entry("path", "bench_path.py", ("--plot", str(ROOT / "docs" / "images" / "bench_path.png"))),
+    Entry("path_large", "bench_path.py", ("--large",)),
+    Entry("inverse", "bench_inverse.py"),
+    Entry("batch", "bench_batch.py"),
+    Entry("select", "bench_select.py"),
+)
+
+
+def now_utc() -> str:
+    return datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
+
+
+def run_entry(entry: Entry, quick: bool, timeout_s: float) -> dict:
+    """Run one benchmark; its record for the results file (never raises for its failure)."""
+    argv = entry.argv(quick)
+    print(f"[bench] {entry.name}: {' '.join(argv[1:])}", file=sys.stderr, flush=True)
+    start = time.perf_counter()
+    record = {"script": entry.script, "argv": argv[2:], "ok": False}
+    try:
+        proc = subprocess.run(argv, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                              text=True, timeout=timeout_s)
+    except subprocess.TimeoutExpired as exc:
+        record["seconds"] = round(time.perf_counter() - start, 1)
+        tail = (exc.stderr or b"")[-2000:]
+        record["error"] = (f"timed out after {timeout_s:g} s: "
+                           f"{tail.decode(errors='replace') if isinstance(tail, bytes) else tail}")
+        return record
+    record["seconds"] = round(time.perf_counter() - start, 1)
+    sys.stderr.write(proc.stderr)
+    if proc.returncode != 0:
+        record["error"] = f"exit status {proc.returncode}: {proc.stderr[-2000:]}"
+        return record
+    try:
+        record["result"] = json.loads(proc.stdout)
+    except json.JSONDecodeError as exc:
+        record["error"] = f"standard output is not one JSON object ({exc}): {proc.stdout[-500:]}"
+        return record
+    record["ok"] = True
+    return record
+
+
+def results_path(commit: str | None) -> Path:
+    return RESULTS / f"{(commit or 'uncommitted')[:12]}.json"
+
+
+def run_suite(entries, quick: bool, timeout_s: float, merge: bool) -> tuple[Path, dict]:
+    """Run `entries` in order and write the results file (module docstring)."""
+    git = git_commit()
+    path = results_path(git["commit"])
+    previous = json.loads(path.read_text()) if merge and path.is_file() else {}
+    data = {"commit": git["commit"], "dirty": git["dirty"], "quick": quick,
+            "started_utc": now_utc(), "load_average_before": load_average(),
+            "benchmarks": dict(previous.get("benchmarks", {}))}
+    if previous and previous.get("quick") != quick:
+        raise SystemExit(f"{path} holds {'quick' if previous.get('quick') else 'full'} runs; "
+                         f"run --only with the same --quick setting, or without --only")
+    for entry in entries:
+        data["benchmarks"][entry.name] = run_entry(entry, quick, timeout_s)
+        status = "ok" if data["benchmarks"][entry.name]["ok"] else "FAILED"
+        print(f"[bench] {entry.name}: {status} in {data['benchmarks'][entry.name]['seconds']} s",
+              file=sys.stderr, flush=True)
+    data["finished_utc"] = now_utc()
+    data["load_average_after"] = load_average()
+    data["benchmarks"] = {e.name: data["benchmarks"][e.name] for e in SUITE
+                          if e.name in data["benchmarks"]}
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    with atomic_path(path) as tmp:
+        tmp.write_text(json.dumps(data, indent=1, allow_nan=False) + "\n")
+    return path, data
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--quick", action="store_true", help="each benchmark's --quick form")
+    parser.add_argument("--only", nargs="+", choices=[e.name for e in SUITE], default=None,
+                        help="run these only, replacing theirs in this commit's file")
+    parser.add_argument("--timeout", type=float, default=3600.0,
+                        help="seconds allowed per benchmark")
+    args = parser.parse_args(argv)
+    entries = [e for e in SUITE if args.only is None or e.name in args.only]
+    path, data = run_suite(entries, args.quick, args.timeout, merge=args.only is not None)
+    failed = [name for name, r in data["benchmarks"].items() if not r["ok"]]
+    print(f"[bench] wrote {path}" + (f"; failed: {', '.join(failed)}" if failed else ""),
+          file=sys.stderr)
+    return 1 if failed else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
