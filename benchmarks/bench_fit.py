@@ -13,7 +13,11 @@ unconstrained coordinates (log alpha, logit f0) and the same starting point, in 
   with the compiled solve read back from that disk cache (what a second `brdf-fit fit` of
   the same shapes pays); the run time alone is reported too.
 
-Our times are the median of 5 runs (a), SciPy's the median of 3.
+Both parts are repeated with the two sides interleaved (`conditions.interleaved`: ours,
+SciPy, ours, SciPy, ...; (a) 5 times, (b) 3 times, each cold compile from a fresh persistent
+cache), and each speedup is the median of the per-repetition ratios with its min and max
+(`conditions.spread`, flagged above 20 % spread). `--quick`: 3 repetitions of (a), and (b)
+with 16 materials instead of 64 (its target, set for 64, is then not tested).
 
 (b) also reports a floor: a lower bound on any batched fit that takes the model's Jacobian
 from JAX and compiles it with XLA on this machine. It is the trace, lowering and compile of
@@ -21,20 +25,23 @@ the bare kernel that evaluates one sample set's residuals and Jacobian and retur
 equations (no solver loop, no diagnostics), plus one evaluation of it per material (a solve
 needs at least two). `max_speedup` is SciPy's time over that floor.
 
-Prints one JSON object. Targets: (a) >= 5x faster at equal or lower loss; (b) >= 20x.
+Prints one JSON object with the run's `conditions`. Targets: (a) >= 5x faster at equal or
+lower loss; (b) >= 20x.
+
+Run: `.venv/bin/python benchmarks/bench_fit.py [--quick]`
 """
 
 from __future__ import annotations
 
-import json
-import os
-import platform
+import argparse
 import tempfile
 import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from conditions import Conditions, interleaved, ratio_spread
+from jax._src import compilation_cache as jax_compilation_cache
 from scipy.optimize import least_squares
 
 from common.compilation_cache import enable as enable_compilation_cache
@@ -84,17 +91,20 @@ def conductor(i: int) -> dict:
             "material": MATERIALS[i % len(MATERIALS)]}
 
 
-def _median_fit(samples, repeats: int = 5):
-    """Our compiled single fit, run `repeats` times: the result with the median run time."""
-    runs = [fit("ggx", samples, loss="log", solver="lm", starts=1) for _ in range(repeats)]
-    return sorted(runs, key=lambda r: r.time_run)[repeats // 2]
-
-
 def _timed_batch(sets):
     clear_cache()
     t0 = time.perf_counter()
     results = fit_batch("ggx", sets, loss="log", solver="lm", starts=1)
     return results, time.perf_counter() - t0
+
+
+def _cold_batch(sets, folder):
+    """`_timed_batch` compiling from nothing: the in-memory cache cleared and a fresh, empty
+    persistent compilation cache in `folder` (JAX's cache object reset so that it opens the
+    new one)."""
+    enable_compilation_cache(tempfile.mkdtemp(dir=folder), min_compile_seconds=0)
+    jax_compilation_cache.reset_cache()
+    return _timed_batch(sets)
 
 
 def jacobian_floor(sets, y0, repeats: int = 20) -> dict:
@@ -131,67 +141,88 @@ def jacobian_floor(sets, y0, repeats: int = 20) -> dict:
 
 
 def main():
-    # A fresh persistent compilation cache: the first compile is cold; (b) is then repeated
-    # with the in-memory cache cleared, compiling from the disk cache, as a second
-    # `brdf-fit fit` run of the same shapes does. A single fit and a batch of the same size
-    # run the same compiled group solve (`fitting.fitter`), so (a) reports (b)'s cold compile.
-    enable_compilation_cache(tempfile.mkdtemp(prefix="bench-fit-jax-"), min_compile_seconds=0)
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--quick", action="store_true", help="3 repetitions of (a), 16 "
+                                                              "materials in (b)")
+    args = parser.parse_args()
+    conditions = Conditions.start()
+    with tempfile.TemporaryDirectory(prefix="bench-fit-jax-") as folder:
+        conditions.emit(run(args.quick, folder))
+
+
+def run(quick: bool, folder: str) -> dict:
+    """Both parts (module docstring), the cold compiles' caches in `folder`."""
+    materials, repeats_one = (16, 3) if quick else (64, 5)
     plan = plans.uniform(COUNT, seed=0)
     one = measure_eval(conductor(5), plan)
     y0 = np.array([np.log(0.1), 0.0, 0.0, 0.0])  # the registry defaults: alpha 0.1, f0 0.5
-    sets = [measure_eval(conductor(i), plan) for i in range(64)]
+    sets = [measure_eval(conductor(i), plan) for i in range(materials)]
 
-    batched, batch_time = _timed_batch(sets)
-    warm, warm_time = _timed_batch(sets)
+    def scipy_all():
+        runs = [scipy_fit(s, y0) for s in sets]
+        return sum(t for t, *_ in runs), [loss for _, loss, _ in runs]
+
+    # (b): cold (fresh disk cache), then the same shapes from that disk cache, then SciPy.
+    # A single fit and a batch of the same size run the same compiled group solve
+    # (`fitting.fitter`), so (a) reports (b)'s cold compile.
+    batch = interleaved({"cold": lambda: _cold_batch(sets, folder),
+                         "warm": lambda: _timed_batch(sets), "scipy": scipy_all}, 3)
+    cold_s = [t for _, t in batch["cold"]]
+    warm_s = [t for _, t in batch["warm"]]
+    scipy_s = [t for t, _ in batch["scipy"]]
+    batched, warm = batch["cold"][-1][0], batch["warm"][-1][0]
+    compile_s = [r[0].time_compile for r, _ in batch["cold"]]
+    scipy_losses = batch["scipy"][-1][1]
     floor = jacobian_floor(sets, y0)
-    ours = _median_fit(one)  # compiled: run only
-    scipy_runs = sorted((scipy_fit(one, y0) for _ in range(3)), key=lambda t: t[0])
-    scipy_time, scipy_loss, _ = scipy_runs[1]
 
-    scipy_total, scipy_losses = 0.0, []
-    for s in sets:
-        t, loss, _ = scipy_fit(s, y0)
-        scipy_total += t
-        scipy_losses.append(loss)
+    # (a): our compiled single fit (run time only) against SciPy's, interleaved.
+    single = interleaved({"ours": lambda: fit("ggx", one, loss="log", solver="lm", starts=1),
+                          "scipy": lambda: scipy_fit(one, y0)}, repeats_one, warmup=True)
+    ours_runs = [r.time_run for r in single["ours"]]
+    scipy_runs = [t for t, *_ in single["scipy"]]
+    ours = sorted(single["ours"], key=lambda r: r.time_run)[len(ours_runs) // 2]
+    scipy_loss = single["scipy"][0][1]
     ours_losses = [r.value for r in batched]
+    full = materials == 64
 
-    result = {
+    return {
         "benchmark": "fit",
-        "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs",
+        "quick": quick,
         "samples": COUNT,
         "model": "ggx",
         "loss": "log",
         "one_fit": {
-            "ours_run_s": ours.time_run,
-            "ours_compile_s": batched[0].time_compile,
+            "ours_run_s": float(np.median(ours_runs)),
+            "ours_compile_s": float(np.median(compile_s)),
             "ours_steps": ours.iterations,
             "ours_loss": ours.value,
             "ours_alpha": ours.params["alpha"],
-            "scipy_s": scipy_time,
+            "scipy_s": float(np.median(scipy_runs)),
             "scipy_loss": scipy_loss,
-            "speedup_excluding_compile": scipy_time / ours.time_run,
+            "speedup_excluding_compile": ratio_spread(scipy_runs, ours_runs),
             "target": 5.0,
             "loss_not_worse": ours.value <= scipy_loss * (1 + 1e-3),
         },
-        "batch_64": {
-            "ours_total_s_including_compile": batch_time,
-            "ours_compile_s": batched[0].time_compile,
-            "ours_run_s": batch_time - batched[0].time_compile,
-            "scipy_total_s": scipy_total,
-            "speedup_including_compile": scipy_total / batch_time,
-            "target": 20.0,
-            "warm_disk_cache_total_s": warm_time,
+        "batch": {
+            "materials": materials,
+            "ours_total_s_including_compile": float(np.median(cold_s)),
+            "ours_compile_s": float(np.median(compile_s)),
+            "ours_run_s": float(np.median(np.subtract(cold_s, compile_s))),
+            "scipy_total_s": float(np.median(scipy_s)),
+            "speedup_including_compile": ratio_spread(scipy_s, cold_s),
+            "target": 20.0 if full else None,
+            "meets_target": (ratio_spread(scipy_s, cold_s)["median"] >= 20.0) if full else None,
+            "warm_disk_cache_total_s": float(np.median(warm_s)),
             "warm_disk_cache_compile_s": warm[0].time_compile,
-            "speedup_warm_disk_cache": scipy_total / warm_time,
-            "speedup_excluding_compile": scipy_total / (batch_time - batched[0].time_compile),
+            "speedup_warm_disk_cache": ratio_spread(scipy_s, warm_s),
+            "speedup_excluding_compile": ratio_spread(scipy_s, np.subtract(cold_s, compile_s)),
             "ours_median_loss": float(np.median(ours_losses)),
             "scipy_median_loss": float(np.median(scipy_losses)),
             "ours_not_worse_fraction": float(np.mean(
                 np.asarray(ours_losses) <= np.asarray(scipy_losses) * (1 + 1e-3))),
-            "floor": {**floor, "max_speedup": scipy_total / floor["floor_s"]},
+            "floor": {**floor, "max_speedup": float(np.median(scipy_s)) / floor["floor_s"]},
         },
     }
-    print(json.dumps(result, indent=1))
 
 
 if __name__ == "__main__":
