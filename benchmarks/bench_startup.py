@@ -12,8 +12,14 @@ solve; prints one JSON object.
   solve time (`FitResult.time_compile`, the cache read, plus `time_run`). Target: the warm
   fit takes at most the reference (`ratio <= 1`); the difference is what the command adds
   (the interpreter, typer, NumPy, equinox and our modules, reading the file, writing JSON).
+  The warm fit and the `import jax` are run interleaved (`conditions.interleaved`), and
+  `ratio` is the median of the per-repetition ratios with its min and max
+  (`conditions.spread`); `warm_s`, `jax_import_s` and `solve_s` are medians.
 
-Run: `.venv/bin/python benchmarks/bench_startup.py [--repeat 5] [--count 20000]`
+Prints one JSON object with the run's `conditions`.
+
+Run: `.venv/bin/python benchmarks/bench_startup.py [--repeat 5] [--count 20000] [--quick]`
+(`--quick`: 3 repetitions, 5,000 samples)
 """
 
 from __future__ import annotations
@@ -21,11 +27,14 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import statistics
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
+
+from conditions import Conditions, interleaved, ratio_spread
 
 ROOT = Path(__file__).resolve().parents[1]
 HELP_TARGET_S = 0.5
@@ -67,41 +76,59 @@ def write_samples(path: Path, count: int) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--repeat", type=int, default=5, help="runs per figure (best kept)")
-    parser.add_argument("--count", type=int, default=20000, help="samples in the fitted file")
+    parser.add_argument("--repeat", type=int, default=None,
+                        help="runs per figure (best kept; repetitions of the ratio; default 5)")
+    parser.add_argument("--count", type=int, default=None,
+                        help="samples in the fitted file (default 20000)")
+    parser.add_argument("--quick", action="store_true", help="3 repetitions, 5,000 samples")
     args = parser.parse_args()
+    repeat = args.repeat or (3 if args.quick else 5)
+    count = args.count or (5000 if args.quick else 20000)
+    conditions = Conditions.start()
 
-    bare = wall([sys.executable, "-c", "pass"], args.repeat)
-    helps = {name: wall(_console(module) + argv, args.repeat)
+    bare = wall([sys.executable, "-c", "pass"], repeat)
+    helps = {name: wall(_console(module) + argv, repeat)
              for name, (module, argv) in COMMANDS.items()}
 
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         samples, out = tmp / "ggx.npz", tmp / "fits.json"
-        write_samples(samples, args.count)
+        write_samples(samples, count)
         env = {**os.environ, "BRDF_JAX_CACHE": str(tmp / "jax-cache")}
         fit = _console("fitting.cli") + ["fit", str(samples), "--model", "ggx",
                                          "--no-progress", "-o", str(out)]
         cold = wall(fit, 1, env)
-        warm = wall(fit, args.repeat, env)
-        (result,) = json.loads(out.read_text())
-        jax_import = wall([sys.executable, "-c", "import jax"], args.repeat)
-    solve = result["time_compile"] + result["time_run"]
-    reference = jax_import + solve
+
+        def warm_fit():
+            seconds = wall(fit, 1, env)
+            (result,) = json.loads(out.read_text())
+            return seconds, result
+
+        runs = interleaved({"warm_fit": warm_fit,
+                            "jax_import": lambda: wall([sys.executable, "-c", "import jax"], 1)},
+                           repeat)
+    warm = [seconds for seconds, _ in runs["warm_fit"]]
+    results = [result for _, result in runs["warm_fit"]]
+    solve = [r["time_compile"] + r["time_run"] for r in results]
+    reference = [j + s for j, s in zip(runs["jax_import"], solve, strict=True)]
+    ratio = ratio_spread(warm, reference)
     slowest_help = max(helps.values())
-    print(json.dumps({
-        "machine": {"cpus": os.cpu_count(), "load_average": list(os.getloadavg())},
+    median = statistics.median
+    conditions.emit({
+        "benchmark": "startup",
+        "quick": args.quick,
         "help": {"seconds": helps, "bare_interpreter_s": bare, "slowest_s": slowest_help,
                  "target_s": HELP_TARGET_S, "meets_target": slowest_help < HELP_TARGET_S},
         "warm_fit": {
-            "samples": args.count, "cold_s": cold, "warm_s": warm,
-            "jax_import_s": jax_import, "solve_s": solve,
-            "solve_compile_s": result["time_compile"], "solve_run_s": result["time_run"],
-            "reference_s": reference, "overhead_s": warm - reference,
-            "ratio": warm / reference, "target_ratio": 1.0, "meets_target": warm <= reference,
-            "status": result["status"],
+            "samples": count, "repetitions": repeat, "cold_s": cold, "warm_s": median(warm),
+            "jax_import_s": median(runs["jax_import"]), "solve_s": median(solve),
+            "solve_compile_s": median(r["time_compile"] for r in results),
+            "solve_run_s": median(r["time_run"] for r in results),
+            "reference_s": median(reference), "overhead_s": median(warm) - median(reference),
+            "ratio": ratio, "target_ratio": 1.0, "meets_target": ratio["median"] <= 1.0,
+            "status": results[-1]["status"],
         },
-    }, indent=1))
+    })
 
 
 if __name__ == "__main__":
