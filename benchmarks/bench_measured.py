@@ -13,17 +13,21 @@ only, over the 204 fits), per model the compile and run seconds, and the loss ta
 median, 90th percentile and maximum of the log loss over the materials, the worst materials,
 and how many materials each model fits best.
 
-Run: `.venv/bin/python benchmarks/bench_measured.py [--count 4096] [--starts 4]`
+No ratio is compared, so nothing is interleaved; the JSON carries the run's `conditions`
+(`benchmarks/conditions.py`).
+
+Run: `.venv/bin/python benchmarks/bench_measured.py [--count 4096] [--starts 4] [--quick]`
+(`--quick`: 1024 pairs and 2 starts per material)
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from pathlib import Path
 
 import numpy as np
+from conditions import Conditions
 
 from brdf import NeuralBRDF
 from brdf.mitsuba.runtime import variant
@@ -57,10 +61,16 @@ def loss_summary(names: list[str], losses: np.ndarray) -> dict:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--count", type=int, default=4096, help="pairs per material")
-    parser.add_argument("--starts", type=int, default=4, help="starting points per fit")
+    parser.add_argument("--count", type=int, default=None,
+                        help="pairs per material (default 4096)")
+    parser.add_argument("--starts", type=int, default=None,
+                        help="starting points per fit (default 4)")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--quick", action="store_true", help="1024 pairs, 2 starts")
     args = parser.parse_args()
+    args.count = args.count or (1024 if args.quick else 4096)
+    args.starts = args.starts or (2 if args.quick else 4)
+    conditions = Conditions.start()
 
     start = time.perf_counter()
     materials = NeuralBRDF.load_all(WEIGHTS)
@@ -86,6 +96,7 @@ def main() -> None:
     best = np.argmin(np.stack([table[m] for m in MODELS]), axis=0)
     result = {
         "benchmark": "measured",
+        "quick": args.quick,
         "mitsuba_variant": variant(),
         "materials": len(names),
         "models": list(MODELS),
@@ -100,7 +111,7 @@ def main() -> None:
         "loss_table": {m: loss_summary(names, table[m]) for m in MODELS},
         "best_model_counts": {m: int(np.sum(best == k)) for k, m in enumerate(MODELS)},
     }
-    print(json.dumps(result))
+    conditions.emit(result)
 
 
 if __name__ == "__main__":
