@@ -11,8 +11,11 @@ each run (compile included: a fresh process compiles each mode once per scene).
 A material that the short run calls `undecided` agrees when the long run's choice is the
 short run's chosen model; a decided choice must be the same model.
 
-Prints one JSON object: `agreement` (fraction of materials), `time_s`, `time_16x_s`,
-`ratio` (the long run's time over the short one's) and the per-material table.
+Prints one JSON object with the run's `conditions`: `agreement` (fraction of materials),
+`time_s`, `time_16x_s` and the per-material table. The two times are one run each and
+mostly compile (each mode compiles once per scene in either run), so no ratio of them is
+claimed: repeating both three times to give it a spread would triple the script's cost for
+a figure that says little about the selection.
 
 `python benchmarks/bench_select.py [--quick]` (`--quick`: one scene, smaller images).
 """
@@ -21,11 +24,11 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
-import platform
 import tempfile
 import time
 from pathlib import Path
+
+from conditions import Conditions
 
 from common import compilation_cache
 from renderer.compare import CompareOptions, compare_scenes
@@ -54,6 +57,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--quick", action="store_true", help="one scene, 32 x 32 pixels")
     args = parser.parse_args()
+    conditions = Conditions.start()
     scenes, options = SCENES, OPTIONS
     if args.quick:
         scenes = SCENES[1:2]
@@ -72,18 +76,17 @@ def main() -> None:
     short, full = _choices(short_results), _choices(long_results)
     rows = {k: {"short": short[k], "long": full.get(k)} for k in short}
     agree = [_agree(v["short"], v["long"]) for v in rows.values() if v["long"]]
-    print(json.dumps({
+    conditions.emit({
         "benchmark": "selection agreement with 16x the samples",
-        "machine": platform.processor() or platform.machine(),
+        "quick": args.quick,
         "scenes": list(scenes),
         "spp": [options.spp, options.max_spp], "spp_16x": [long.spp, long.max_spp],
         "materials": len(agree),
         "agreement": sum(agree) / max(len(agree), 1),
         "time_s": round(short_s, 1),
         "time_16x_s": round(long_s, 1),
-        "ratio": round(long_s / short_s, 2),
         "decisions": rows,
-    }, indent=1))
+    })
 
 
 if __name__ == "__main__":
