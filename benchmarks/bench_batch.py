@@ -15,17 +15,22 @@ this process shared out among them):
 
 Each configuration runs once to warm up (the in-process run compiles and fills the
 persistent compilation cache, which the workers then load from; the cluster run starts its
-workers and loads the kernels) and once timed, with another seed (fits) or another base seed
-(renders), so that no result is reused. Every timed cluster result is checked equal to the
-in-process one.
+workers and loads the kernels); then the two are timed interleaved (`conditions.interleaved`:
+in process, cluster, in process, cluster, ... `--repeats` times, at least 3), each
+repetition with its own seed (fits) or base seed (renders), so that no result is reused, and
+`speedup` is the median of the per-repetition ratios with its min and max
+(`conditions.spread`). Every timed cluster result is checked equal to the in-process one of
+its repetition.
 
 Output (one JSON object): per batch, `tasks`, the wall seconds and tasks per second in
 process and on the cluster, `speedup` and `scaling_efficiency` (speedup / workers); the
 scheduler's `overhead_ms_per_task` (the wall time per unit of a batch of no-op units, all
-submitted at once, through the same `Runner`; target: at most 10 ms); the machine's CPU count and load averages
-before and after (the figures are only as good as the CPUs that were free).
+submitted at once, through the same `Runner`; target: at most 10 ms); and the run's
+`conditions` (`benchmarks/conditions.py`: the figures are only as good as the CPUs that were
+free).
 
-Run: `.venv/bin/python benchmarks/bench_batch.py [--workers 2] [--count 1024]`
+Run: `.venv/bin/python benchmarks/bench_batch.py [--workers 2] [--count 1024] [--quick]`
+(`--quick`: 16 materials, 2 models, 32 x 32 renders, 2 seed batches)
 
 The module imports JAX and the workbench inside its functions only: the workers of a
 `LocalCluster` start by importing the script that started them (Python's `spawn`), and
@@ -36,11 +41,11 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
-import os
 import tempfile
 import time
 from pathlib import Path
+
+from conditions import Conditions, interleaved, ratio_spread
 
 from common.cluster import cluster_client
 from common.compilation_cache import enable as enable_compilation_cache
@@ -68,13 +73,14 @@ def noop(index: int) -> int:
     return index
 
 
-def write_samples(folder: Path, count: int) -> list[Path]:
-    """The RGL materials measured and written as sample files."""
+def write_samples(folder: Path, count: int, materials: int | None) -> list[Path]:
+    """The RGL materials (the first `materials`, or all) measured and written as sample
+    files."""
     from brdf import NeuralBRDF
     from fitting import gonio, load_source, plans, save
 
     paths = []
-    for name, model in NeuralBRDF.load_all(WEIGHTS).items():
+    for name, model in list(NeuralBRDF.load_all(WEIGHTS).items())[:materials]:
         source = load_source(model)
         samples = gonio.measure_eval(source, plans.specular(source.bsdf, count, seed=0))
         path = folder / f"{name}.npz"
@@ -144,65 +150,97 @@ def overhead_ms(client) -> float:
     return 1000 * wall / NOOP_UNITS
 
 
-def figures(tasks, here_s, there_s, workers) -> dict:
-    speedup = here_s / there_s
-    return {"tasks": tasks, "in_process_s": round(here_s, 2), "cluster_s": round(there_s, 2),
-            "in_process_tasks_per_s": round(tasks / here_s, 2),
-            "cluster_tasks_per_s": round(tasks / there_s, 2), "speedup": round(speedup, 3),
-            "scaling_efficiency": round(speedup / workers, 3)}
+def figures(tasks, here_s: list[float], there_s: list[float], workers) -> dict:
+    """Medians of the interleaved repetitions' seconds, and the speedup's spread."""
+    import numpy as np
+
+    here, there = float(np.median(here_s)), float(np.median(there_s))
+    speedup = ratio_spread(here_s, there_s)
+    return {"tasks": tasks, "in_process_s": round(here, 2), "cluster_s": round(there, 2),
+            "in_process_tasks_per_s": round(tasks / here, 2),
+            "cluster_tasks_per_s": round(tasks / there, 2), "speedup": speedup,
+            "scaling_efficiency": round(speedup["median"] / workers, 3)}
+
+
+def paired(run, repeats: int, first_seed: int, client):
+    """`run(seed, client)` in process and on the cluster, interleaved `repeats` times with
+    the seeds `first_seed`, `first_seed + 1`, ... (the same seed for both sides of a
+    repetition): the seconds of each side and whether every pair of results is equal."""
+    seeds = {"here": iter(range(first_seed, first_seed + repeats)),
+             "there": iter(range(first_seed, first_seed + repeats))}
+    runs = interleaved({"here": lambda: run(next(seeds["here"]), None),
+                        "there": lambda: run(next(seeds["there"]), client)}, repeats)
+    seconds = {side: [t for t, _ in results] for side, results in runs.items()}
+    pairs = zip(runs["here"], runs["there"], strict=True)
+    return seconds, [(a, b) for (_, a), (_, b) in pairs]
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--count", type=int, default=1024, help="pairs per material")
-    parser.add_argument("--models", default="lambert,ggx+lambert,beckmann+lambert")
+    parser.add_argument("--models", default=None,
+                        help="default lambert,ggx+lambert,beckmann+lambert")
     parser.add_argument("--starts", type=int, default=4)
-    parser.add_argument("--width", type=int, default=48, help="render width and height")
+    parser.add_argument("--width", type=int, default=None,
+                        help="render width and height (default 48)")
     parser.add_argument("--spp", type=int, default=4, help="samples per pixel per batch")
-    parser.add_argument("--batches", type=int, default=4)
+    parser.add_argument("--batches", type=int, default=None, help="seed batches (default 4)")
+    parser.add_argument("--repeats", type=int, default=3, help="interleaved repetitions")
+    parser.add_argument("--quick", action="store_true",
+                        help="16 materials, 2 models, 32 x 32 renders, 2 seed batches")
     args = parser.parse_args()
+    args.models = args.models or ("lambert,ggx+lambert" if args.quick else
+                                  "lambert,ggx+lambert,beckmann+lambert")
+    args.width = args.width or (32 if args.quick else 48)
+    args.batches = args.batches or (2 if args.quick else 4)
+    materials = 16 if args.quick else None
+    conditions = Conditions.start()
     import numpy as np
 
     enable_compilation_cache()
-    load_before = os.getloadavg()
     models = [m.strip() for m in args.models.split(",") if m.strip()]
     with tempfile.TemporaryDirectory() as folder:
         t0 = time.perf_counter()
-        paths = write_samples(Path(folder), args.count)
+        paths = write_samples(Path(folder), args.count, materials)
         measure_s = time.perf_counter() - t0
         prepared = scene_renders()
-        fit_batch_run(paths, models, args.starts, 0, None)  # warm-up: compiles
-        fit_here, fits_here = fit_batch_run(paths, models, args.starts, 1, None)
-        render_batch_run(prepared, args, 0, None)
-        render_here, images_here = render_batch_run(prepared, args, 100, None)
+
+        def fits(seed, client):
+            return fit_batch_run(paths, models, args.starts, seed, client)
+
+        def renders(seed, client):
+            return render_batch_run(prepared, args, seed, client)
+
+        fits(0, None)  # warm-up: compiles
+        renders(0, None)
         t0 = time.perf_counter()
         with cluster_client(workers=args.workers) as client:
             client.wait_for_workers(args.workers)
             start_s = time.perf_counter() - t0
-            fit_batch_run(paths, models, args.starts, 0, client)
-            fit_there, fits_there = fit_batch_run(paths, models, args.starts, 1, client)
-            render_batch_run(prepared, args, 0, client)
-            render_there, images_there = render_batch_run(prepared, args, 100, client)
+            fits(0, client)  # warm-up: starts the workers' kernels
+            renders(0, client)
+            fit_s, fit_pairs = paired(fits, args.repeats, 1, client)
+            render_s, render_pairs = paired(lambda seed, c: renders(100 * seed, c),
+                                            args.repeats, 1, client)
             noop_ms = overhead_ms(client)
             settings = list(client.run(worker_settings).values())
     fit_tasks = len(models) * -(-len(paths) // 16)
     render_tasks = sum(len(MODES) * len(sets) * args.batches for *_, sets in prepared)
-    result = {
+    conditions.emit({
         "benchmark": "batch",
+        "quick": args.quick,
         "workers": args.workers,
-        "cpus": len(os.sched_getaffinity(0)),
-        "load_average_before": [round(x, 2) for x in load_before],
-        "load_average_after": [round(x, 2) for x in os.getloadavg()],
-        "fits": {**figures(fit_tasks, fit_here, fit_there, args.workers),
-                 "fits": len(fits_here), "materials": len(paths), "models": models,
+        "fits": {**figures(fit_tasks, fit_s["here"], fit_s["there"], args.workers),
+                 "fits": len(fit_pairs[0][0]), "materials": len(paths), "models": models,
                  "pairs_per_material": args.count, "starts": args.starts,
-                 "identical": repr(fits_there) == repr(fits_here)},
-        "renders": {**figures(render_tasks, render_here, render_there, args.workers),
+                 "identical": all(repr(a) == repr(b) for a, b in fit_pairs)},
+        "renders": {**figures(render_tasks, render_s["here"], render_s["there"], args.workers),
                     "scenes": list(SCENES), "modes": list(MODES),
                     "size": [args.width, args.width], "spp_per_batch": args.spp,
                     "identical": all(np.array_equal(a, b)
-                                     for a, b in zip(images_here, images_there, strict=True))},
+                                     for here, there in render_pairs
+                                     for a, b in zip(here, there, strict=True))},
         "overhead_ms_per_task": round(noop_ms, 3),
         "target_overhead_ms_per_task": TARGET_OVERHEAD_MS,
         "meets_target": noop_ms <= TARGET_OVERHEAD_MS,
@@ -210,8 +248,7 @@ def main() -> None:
         "workers_imported_jax_first": any(s["jax_imported_first"] for s in settings),
         "cluster_start_s": round(start_s, 2),
         "measure_s": round(measure_s, 2),
-    }
-    print(json.dumps(result))
+    }, indent=None)
 
 
 if __name__ == "__main__":

@@ -33,28 +33,38 @@ time consists of is in `ours` (`compile_s`, `evaluations`, `s_per_evaluation`: o
 of the image with `P + 1` forward-mode values per sample), against Mitsuba's
 `first_iteration_s` and `s_per_iteration` (one render and its adjoint).
 
-Prints one JSON object. `python benchmarks/bench_inverse.py [--quick]` (about 4 minutes on
-a loaded 2-core machine; `--quick`: fewer target samples, 8 spp for ours, 60 Mitsuba
+**Repetitions.** Our fit and Mitsuba's runs (every learning rate) are repeated interleaved
+(`conditions.interleaved`: ours, Mitsuba, ours, Mitsuba, ...) `--repeats` times (at least
+3). Each of our repetitions compiles its solve again from an empty persistent compilation
+cache, so that every repetition pays the compile that a first `brdf-scene fit-image` pays;
+Dr.Jit keeps its own kernel cache, as Mitsuba's users have it. Each threshold's ratio, and
+the headline, is the median of the per-repetition ratios with its min and max
+(`conditions.spread`, flagged above 20 % spread); the rest of `ours` and `mitsuba` describes
+the first repetition.
+
+Prints one JSON object with the run's `conditions`. `python benchmarks/bench_inverse.py
+[--quick]` (`--quick`: 64 × 64 pixels, 128 target samples, 8 spp for ours, 60 Mitsuba
 iterations at one learning rate).
 """
 
 from __future__ import annotations
 
 import argparse
-import json
-import os
-import platform
+import tempfile
 import time
 from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from conditions import Conditions, interleaved, spread
+from jax._src import compilation_cache as jax_compilation_cache
 
 from brdf.mitsuba.runtime import mitsuba
 from common import compilation_cache
 from renderer import trace
 from renderer.inverse import ImageFitOptions, fit_image, mitsuba_target
+from renderer.inverse import solve as inverse_solve
 from renderer.inverse.problem import Unknowns, material_lobes
 from renderer.reference.scene import load_scene
 from renderer.rendering import CHUNK_SAMPLES
@@ -141,14 +151,14 @@ def run_ours(scene, tree, target, truth, options: ImageFitOptions, thresholds) -
     }
 
 
-def chunk_samples(scene, rows: int) -> int:
+def chunk_samples(scene, rows: int, size: int) -> int:
     """Our camera samples per band and pass so that a band is `rows` image rows of one
     sample each, with the `P + 1` forward-mode values shared out
     (`renderer.inverse.problem`); 0 rows: the default budget (`CHUNK_SAMPLES`), which
     here cuts 128 rows into 2 bands of 97, a third of them padding."""
     if rows <= 0:
         return CHUNK_SAMPLES
-    return (Unknowns.of(scene, MATERIALS, MODELS).size + 1) * SIZE * rows
+    return (Unknowns.of(scene, MATERIALS, MODELS).size + 1) * size * rows
 
 
 def _compared_index(unknowns) -> np.ndarray:
@@ -188,7 +198,7 @@ def run_mitsuba(scene, target, truth, thresholds, lr: float, iterations: int,
     mi = mitsuba()
     import drjit as dr
 
-    loaded = load_scene(scene, SIZE, SIZE, spp=spp, integrator="direct")
+    loaded = load_scene(scene, target.width, target.height, spp=spp, integrator="direct")
     integrator = mi.load_dict({"type": "prb", "max_depth": 2})
     params = mi.traverse(loaded.scene)
     keys = mitsuba_keys(scene, loaded.scene)
@@ -234,45 +244,20 @@ def run_mitsuba(scene, target, truth, thresholds, lr: float, iterations: int,
     }
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--quick", action="store_true",
-                        help="128 target spp, our 8 spp, 60 Mitsuba iterations, one learning "
-                             "rate")
-    parser.add_argument("--thresholds", type=float, nargs="+", default=[0.25, 0.15, 0.10],
-                        help="max relative errors of the compared parameters to reach")
-    parser.add_argument("--spp", type=int, default=16, help="our samples per pixel")
-    parser.add_argument("--rounds", type=int, default=1, help="our solves (proposals)")
-    parser.add_argument("--max-steps", type=int, default=20, help="our LM steps per round")
-    parser.add_argument("--band-rows", type=int, default=SIZE // 2,
-                        help="our image rows per band (0: the default chunk budget)")
-    parser.add_argument("--mitsuba-spp", type=int, default=4, help="Mitsuba's spp per iteration")
-    parser.add_argument("--mitsuba-iterations", type=int, default=120)
-    parser.add_argument("--mitsuba-lr", type=float, nargs="+", default=[0.02, 0.05])
-    args = parser.parse_args()
-    target_spp = TARGET_SPP
-    if args.quick:
-        target_spp, args.spp = 128, 8
-        args.mitsuba_iterations, args.mitsuba_lr = 60, args.mitsuba_lr[:1]
-    compilation_cache.enable()
-    mi = mitsuba()
-    scene = load_stage(SCENE).scene
-    tree = jax.block_until_ready(trace.build(scene.geometry))
-    truth = truth_vector(scene)
-    start = time.perf_counter()
-    target = mitsuba_target(scene, SIZE, SIZE, spp=target_spp, mode="direct+shadows",
-                            max_depth=3)
-    target_s = time.perf_counter() - start
-    options = ImageFitOptions(mode="direct+shadows", spp=args.spp, loss="rel",
-                              rounds=args.rounds, max_steps=args.max_steps, check_batches=3,
-                              chunk_samples=chunk_samples(scene, args.band_rows))
-    load_before = os.getloadavg()
-    ours = run_ours(scene, tree, target, truth, options, args.thresholds)
-    theirs = [run_mitsuba(scene, target, truth, args.thresholds, lr, args.mitsuba_iterations,
-                          args.mitsuba_spp)
-              for lr in args.mitsuba_lr]
+def cold_fit(folder: str, run):
+    """`run()` with our compiled solves dropped and a fresh, empty persistent compilation
+    cache in `folder` (JAX's cache object reset so that it opens the new one)."""
+    inverse_solve._SOLVES.clear()
+    compilation_cache.enable(tempfile.mkdtemp(dir=folder))
+    jax_compilation_cache.reset_cache()
+    return run()
+
+
+def compare(ours: dict, theirs: list[dict], thresholds) -> dict:
+    """Per threshold: our time, Mitsuba's at its best learning rate, and their ratio (None
+    where either never gets there)."""
     comparison = {}
-    for key in map(str, args.thresholds):
+    for key in map(str, thresholds):
         reached = [m for m in theirs if m["time_to_accuracy_s"][key] is not None]
         best = min(reached, key=lambda m: m["time_to_accuracy_s"][key]) if reached else None
         mine = ours["time_to_accuracy_s"][key]
@@ -282,20 +267,73 @@ def main() -> None:
             "mitsuba_s": None if theirs_s is None else round(theirs_s, 2),
             "mitsuba_lr": None if best is None else best["lr"],
             "ratio_ours_over_mitsuba": (None if mine is None or theirs_s is None
-                                        else round(mine / theirs_s, 2))}
+                                        else mine / theirs_s)}
+    return comparison
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--quick", action="store_true",
+                        help="64 x 64 pixels, 128 target spp, our 8 spp, 60 Mitsuba "
+                             "iterations, one learning rate")
+    parser.add_argument("--thresholds", type=float, nargs="+", default=[0.25, 0.15, 0.10],
+                        help="max relative errors of the compared parameters to reach")
+    parser.add_argument("--size", type=int, default=SIZE, help="image width and height")
+    parser.add_argument("--spp", type=int, default=16, help="our samples per pixel")
+    parser.add_argument("--rounds", type=int, default=1, help="our solves (proposals)")
+    parser.add_argument("--max-steps", type=int, default=20, help="our LM steps per round")
+    parser.add_argument("--band-rows", type=int, default=None,
+                        help="our image rows per band (0: the default chunk budget; "
+                             "default half the image)")
+    parser.add_argument("--mitsuba-spp", type=int, default=4, help="Mitsuba's spp per iteration")
+    parser.add_argument("--mitsuba-iterations", type=int, default=120)
+    parser.add_argument("--mitsuba-lr", type=float, nargs="+", default=[0.02, 0.05])
+    parser.add_argument("--repeats", type=int, default=3, help="interleaved repetitions")
+    args = parser.parse_args()
+    conditions = Conditions.start()
+    target_spp = TARGET_SPP
+    if args.quick:
+        target_spp, args.spp, args.size = 128, 8, 64
+        args.mitsuba_iterations, args.mitsuba_lr = 60, args.mitsuba_lr[:1]
+    size = args.size
+    band_rows = size // 2 if args.band_rows is None else args.band_rows
+    mi = mitsuba()
+    scene = load_stage(SCENE).scene
+    tree = jax.block_until_ready(trace.build(scene.geometry))
+    truth = truth_vector(scene)
+    start = time.perf_counter()
+    target = mitsuba_target(scene, size, size, spp=target_spp, mode="direct+shadows",
+                            max_depth=3)
+    target_s = time.perf_counter() - start
+    options = ImageFitOptions(mode="direct+shadows", spp=args.spp, loss="rel",
+                              rounds=args.rounds, max_steps=args.max_steps, check_batches=3,
+                              chunk_samples=chunk_samples(scene, band_rows, size))
+    with tempfile.TemporaryDirectory(prefix="bench-inverse-jax-") as folder:
+        runs = interleaved({
+            "ours": lambda: cold_fit(folder, lambda: run_ours(scene, tree, target, truth,
+                                                              options, args.thresholds)),
+            "mitsuba": lambda: [run_mitsuba(scene, target, truth, args.thresholds, lr,
+                                            args.mitsuba_iterations, args.mitsuba_spp)
+                                for lr in args.mitsuba_lr]}, args.repeats)
+    comparisons = [compare(o, t, args.thresholds)
+                   for o, t in zip(runs["ours"], runs["mitsuba"], strict=True)]
+    comparison = {}
+    for key in map(str, args.thresholds):
+        ratios = [c[key]["ratio_ours_over_mitsuba"] for c in comparisons]
+        comparison[key] = {**comparisons[0][key], "ratio_ours_over_mitsuba": (
+            spread(ratios) if None not in ratios else None),
+            "reached_in_repetitions": sum(r is not None for r in ratios)}
     both = [k for k, v in comparison.items() if v["ratio_ours_over_mitsuba"] is not None]
     headline = min(both, key=float) if both else None
     ratio = None if headline is None else comparison[headline]["ratio_ours_over_mitsuba"]
-    print(json.dumps({
+    ours, theirs = runs["ours"][0], runs["mitsuba"][0]
+    conditions.emit({
         "benchmark": "inverse rendering time to accuracy, ours / Mitsuba prb + Adam",
-        "machine": platform.processor() or platform.machine(),
-        "cpus": os.cpu_count(),
-        "load_average": {"before": [round(x, 2) for x in load_before],
-                         "after": [round(x, 2) for x in os.getloadavg()]},
+        "quick": args.quick,
         "mitsuba_variant": mi.variant(),
         "jax_device": str(jax.devices()[0]),
         "scene": SCENE.name,
-        "image": [SIZE, SIZE],
+        "image": [size, size],
         "target": {"source": target.source, "seconds": round(target_s, 2)},
         "compared_parameters": {p: COMPARED[p] for p in MATERIALS},
         "truth": np.round(truth, 4).tolist(),
@@ -305,19 +343,21 @@ def main() -> None:
                               "models": dict(zip(MATERIALS, MODELS, strict=True)),
                               "rounds": options.rounds, "max_steps": options.max_steps,
                               "chunk_samples": options.chunk_samples,
-                              "band_rows": args.band_rows},
+                              "band_rows": band_rows},
                      "mitsuba": {"integrator": "prb", "max_depth": 2, "optimizer": "mi.ad.Adam",
                                  "loss": "mse", "spp": args.mitsuba_spp,
                                  "iterations": args.mitsuba_iterations,
-                                 "learning_rates": args.mitsuba_lr}},
+                                 "learning_rates": args.mitsuba_lr},
+                     "repeats": args.repeats},
         "ours": ours,
         "mitsuba": theirs,
+        "ours_compile_s_per_repetition": [o["compile_s"] for o in runs["ours"]],
         "time_to_accuracy": comparison,
         "headline_threshold": None if headline is None else float(headline),
         "time_to_accuracy_ratio_ours_over_mitsuba": ratio,
         "target_ratio": 1.0,
-        "meets_target": ratio is not None and ratio <= 1.0,
-    }, indent=1))
+        "meets_target": ratio is not None and ratio["median"] <= 1.0,
+    })
 
 
 if __name__ == "__main__":

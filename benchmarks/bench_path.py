@@ -29,16 +29,25 @@ above (Mitsuba instancing through `shapegroup`/`instance`), and what bounds ours
 throughput of our engine and of Mitsuba on the scene's camera rays and on rays leaving the
 surfaces they hit.
 
-Run: `.venv/bin/python benchmarks/bench_path.py [--size 256] [--plot bench_path.png]`, or
-`.venv/bin/python benchmarks/bench_path.py --large`
+**Repetitions.** Each renderer's whole curve (every `--spp`) is one call, and the two are
+interleaved (`conditions.interleaved`: ours, Mitsuba, ours, Mitsuba, ...) `--repeats` times
+(at least 3), each repetition with its own seeds; the equal-error ratio of each repetition
+pairs that repetition's two curves, and `equal_error_time_ratio.ratio` is their median with
+min and max (`conditions.spread`, flagged above 20 % spread). `curve` and the plot show the
+first repetition; `per_repetition` has every repetition's fit.
+
+Prints one JSON object with the run's `conditions`.
+
+Run: `.venv/bin/python benchmarks/bench_path.py [--size 256] [--plot bench_path.png]
+[--repeats 3] [--quick]`, or `.venv/bin/python benchmarks/bench_path.py --large [--quick]`
+(`--quick`: Cornell box at 64 × 64, 4-64 spp against 1024, no profile; large scene at
+64 × 64, 4 and 16 spp against 256)
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import os
-import platform
 import time
 from pathlib import Path
 
@@ -46,6 +55,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+from conditions import Conditions, interleaved, spread
 
 from common.compilation_cache import enable as enable_compilation_cache
 from common.compiler_options import compiler_options
@@ -95,6 +105,42 @@ def equal_error_ratio(ours_pts, mitsuba_pts) -> dict:
         "ratio_at_errors": {f"{np.exp(e):.3g}": ratio(e) for e in eo},
         "fit_log_time_vs_log_error": {"ours": fit_o.tolist(), "mitsuba": fit_m.tolist()},
     }
+
+
+def repeated_curves(run_ours, run_mitsuba, spp_list, reference, pixels: int,
+                    repeats: int) -> dict:
+    """Both renderers' error-against-time curves, interleaved `repeats` times (module
+    docstring): `run_ours(spp, seed) -> (image, seconds, compile seconds)`,
+    `run_mitsuba(spp, seed) -> (image, seconds)`. Returns the first repetition's `curve`
+    rows and points, and `equal_error_time_ratio` with the ratio's spread."""
+    seeds = {"ours": iter(range(repeats)), "mitsuba": iter(range(repeats))}
+
+    def ours_curve():
+        rep = next(seeds["ours"])
+        return [(spp, *run_ours(spp, spp + 1000 * rep)) for spp in spp_list]
+
+    def mitsuba_curve():
+        rep = next(seeds["mitsuba"])
+        return [(spp, *run_mitsuba(spp, spp + 1000 * rep)) for spp in spp_list]
+
+    runs = interleaved({"ours": ours_curve, "mitsuba": mitsuba_curve}, repeats)
+    fits, first = [], None
+    for ours_run, m_run in zip(runs["ours"], runs["mitsuba"], strict=True):
+        ours_pts = [(rel_mse(image, reference), seconds, spp)
+                    for spp, image, seconds, _ in ours_run]
+        m_pts = [(rel_mse(image, reference), seconds, spp) for spp, image, seconds in m_run]
+        fits.append(equal_error_ratio([q[:2] for q in ours_pts], [q[:2] for q in m_pts]))
+        if first is None:
+            first = (ours_run, m_run, ours_pts, m_pts)
+    ours_run, m_run, ours_pts, m_pts = first
+    rows = [{"spp": spp,
+             "ours": {"rel_mse": e, "render_s": t, "compile_s": run[3],
+                      "samples_per_s": pixels * spp / t},
+             "mitsuba": {"rel_mse": m_e, "render_s": m_t, "samples_per_s": pixels * spp / m_t}}
+            for (e, t, spp), (m_e, m_t, _), run in zip(ours_pts, m_pts, ours_run, strict=True)]
+    ratio = {**fits[0], "ratio": spread([f["ratio"] for f in fits]),
+             "per_repetition": fits}
+    return {"curve": rows, "points": (ours_pts, m_pts), "equal_error_time_ratio": ratio}
 
 
 STAGES = ("intersect", "surface", "emission", "light_sample", "brdf_eval", "shadow_rays",
@@ -248,7 +294,7 @@ def write_large_stage(path: Path) -> None:
     stage.GetRootLayer().Save()
 
 
-def large_scene(size: int, spp_list, reference_spp: int) -> dict:
+def large_scene(size: int, spp_list, reference_spp: int, repeats: int) -> dict:
     """The large-scene section (module docstring)."""
     import dataclasses
     import tempfile
@@ -278,28 +324,18 @@ def large_scene(size: int, spp_list, reference_spp: int) -> dict:
                                seed=seed)
         return ref.image, ref.render_s
 
-    reference, reference_s = run_mitsuba(reference_spp, 1000)
-    run_mitsuba(1, 999)
-    _, _, first_compile_s = run_ours(spp_list[0], 999)
-    rows, ours_pts, mitsuba_pts = [], [], []
-    for spp in spp_list:
-        image, seconds, compile_s = run_ours(spp, spp)
-        m_image, m_seconds = run_mitsuba(spp, spp)
-        e, m_e = rel_mse(image, reference), rel_mse(m_image, reference)
-        ours_pts.append((e, seconds))
-        mitsuba_pts.append((m_e, m_seconds))
-        rows.append({"spp": spp, "ours": {"rel_mse": e, "render_s": seconds,
-                                          "samples_per_s": size * size * spp / seconds},
-                     "mitsuba": {"rel_mse": m_e, "render_s": m_seconds,
-                                 "samples_per_s": size * size * spp / m_seconds}})
+    reference, reference_s = run_mitsuba(reference_spp, 100_000)
+    run_mitsuba(1, 99_999)
+    _, _, first_compile_s = run_ours(spp_list[0], 99_999)
+    curves = repeated_curves(run_ours, run_mitsuba, spp_list, reference, size * size, repeats)
     inst = scene.geometry.instances
     return {"triangles_shown": scene.geometry.world_rows + inst.triangles_shown(),
             "triangles_stored": scene.geometry.num_triangles,
             "instances": inst.num_instances, "size": size, "max_depth": LARGE_DEPTH,
             "engine": tree.backend, "build_s": build_s, "compile_s": first_compile_s,
             "reference": {"spp": reference_spp, "render_s": reference_s},
-            "curve": rows,
-            "equal_error_time_ratio": equal_error_ratio(ours_pts, mitsuba_pts),
+            "curve": curves["curve"],
+            "equal_error_time_ratio": curves["equal_error_time_ratio"],
             "rays": large_scene_rays(scene, tree, size)}
 
 
@@ -352,58 +388,53 @@ def large_scene_rays(scene, tree, size: int) -> dict:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--size", type=int, default=256)
-    parser.add_argument("--spp", type=int, nargs="+", default=[4, 16, 64, 256])
-    parser.add_argument("--reference-spp", type=int, default=4096)
+    parser.add_argument("--size", type=int, default=None, help="default 256")
+    parser.add_argument("--spp", type=int, nargs="+", default=None, help="default 4 16 64 256")
+    parser.add_argument("--reference-spp", type=int, default=None, help="default 4096")
     parser.add_argument("--plot", type=Path, default=Path("bench_path.png"))
+    parser.add_argument("--repeats", type=int, default=3, help="interleaved repetitions")
     parser.add_argument("--large", action="store_true", help="run the large-scene section")
-    parser.add_argument("--large-size", type=int, default=128)
+    parser.add_argument("--large-size", type=int, default=None, help="default 128")
+    parser.add_argument("--quick", action="store_true", help="smaller images, fewer samples")
     args = parser.parse_args()
+    conditions = Conditions.start()
     enable_compilation_cache()
+    machine = {"backend": jax.default_backend()}
     if args.large:
-        report = {"benchmark": "bench_path", "large_scene": large_scene(
-                      args.large_size, [4, 16, 64], 1024),
-                  "machine": {"platform": platform.platform(), "jax": jax.__version__,
-                              "backend": jax.default_backend()}}
-        print(json.dumps(report, indent=2))
+        size = args.large_size or (64 if args.quick else 128)
+        spp, reference_spp = ([4, 16], 256) if args.quick else ([4, 16, 64], 1024)
+        conditions.emit({"benchmark": "bench_path", "quick": args.quick,
+                         "large_scene": large_scene(size, spp, reference_spp, args.repeats),
+                         "machine": machine})
         return
+    size = args.size or (64 if args.quick else 256)
+    spp_list = args.spp or ([4, 16, 64] if args.quick else [4, 16, 64, 256])
+    reference_spp = args.reference_spp or (1024 if args.quick else 4096)
     scene = diffuse_scene(load_stage(CORNELL).scene)[0]
     tree = trace.build(scene.geometry)
-    size = args.size
     start = time.perf_counter()
-    reference, reference_s = mitsuba(scene, size, args.reference_spp, seed=1000)
-    mitsuba(scene, size, 1, seed=999)  # warm-up
-    ours(scene, tree, size, args.spp[0], seed=999)
-    rows, ours_pts, mitsuba_pts = [], [], []
-    for spp in args.spp:
-        image, seconds, compile_s = ours(scene, tree, size, spp, seed=spp)
-        m_image, m_seconds = mitsuba(scene, size, spp, seed=spp)
-        e, m_e = rel_mse(image, reference), rel_mse(m_image, reference)
-        ours_pts.append((e, seconds, spp))
-        mitsuba_pts.append((m_e, m_seconds, spp))
-        rows.append({"spp": spp, "ours": {"rel_mse": e, "render_s": seconds,
-                                          "compile_s": compile_s,
-                                          "samples_per_s": size * size * spp / seconds},
-                     "mitsuba": {"rel_mse": m_e, "render_s": m_seconds,
-                                 "samples_per_s": size * size * spp / m_seconds}})
-    ratio = equal_error_ratio([p[:2] for p in ours_pts], [p[:2] for p in mitsuba_pts])
-    plot(args.plot, ours_pts, mitsuba_pts, size)
-    report = {
+    reference, reference_s = mitsuba(scene, size, reference_spp, seed=100_000)
+    mitsuba(scene, size, 1, seed=99_999)  # warm-up
+    ours(scene, tree, size, spp_list[0], seed=99_999)
+    curves = repeated_curves(lambda spp, seed: ours(scene, tree, size, spp, seed),
+                             lambda spp, seed: mitsuba(scene, size, spp, seed),
+                             spp_list, reference, size * size, args.repeats)
+    plot(args.plot, *curves["points"], size)
+    conditions.emit({
         "benchmark": "bench_path",
+        "quick": args.quick,
         "scene": f"{CORNELL.name} (Lambertian parts), {scene.geometry.num_triangles} triangles",
         "size": size,
         "max_depth": MAX_DEPTH,
-        "reference": {"renderer": "mitsuba path", "spp": args.reference_spp,
+        "reference": {"renderer": "mitsuba path", "spp": reference_spp,
                       "render_s": reference_s},
-        "curve": rows,
-        "equal_error_time_ratio": ratio,
-        "profile": profile_bounce(scene, tree, size),
+        "curve": curves["curve"],
+        "equal_error_time_ratio": curves["equal_error_time_ratio"],
+        "profile": None if args.quick else profile_bounce(scene, tree, size),
         "plot": str(args.plot),
-        "machine": {"platform": platform.platform(), "jax": jax.__version__,
-                    "backend": jax.default_backend()},
+        "machine": machine,
         "wall_s": time.perf_counter() - start,
-    }
-    print(json.dumps(report, indent=2))
+    }, indent=2)
 
 
 if __name__ == "__main__":

@@ -17,20 +17,26 @@ its kernels), the ratio ours / Mitsuba, and the relative MSE between the two ima
 wrapped in a Python BSDF, in Dr.Jit's evaluated mode) and `cornell_box_diffuse` with the
 Lambertian lobes only (Mitsuba's native `diffuse`, its fast path).
 
-`benchmark_sections` collects the sections.
+Section `against_mitsuba`: on the terrain's triangles, our ray queries against Mitsuba's
+(`llvm_ad_rgb`) on the same rays (coherent camera rays, incoherent cosine rays leaving the
+surface; closest and any hit), and the acceleration builds.
+
+Every ratio against Mitsuba is the median of `--repeats` (at least 3) interleaved
+repetitions (`conditions.interleaved`: ours, Mitsuba, ours, Mitsuba, ...) with its min and
+max (`conditions.spread`, flagged above 20 % spread); throughputs are the best repetition's.
+`benchmark_sections` collects the sections. Prints one JSON object with the run's
+`conditions`.
 
 Run: `.venv/bin/python benchmarks/bench_raycast.py [--size 512] [--million 1000000]
-[--direct-spp 16]`
+[--direct-spp 16] [--repeats 3] [--quick]` (`--quick`: 128 x 128 rays, a 100,000-triangle
+terrain, 4 spp in `direct_mode`)
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import math
-import os
-import platform
 import resource
 import tempfile
 import time
@@ -39,6 +45,7 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 import numpy as np
+from conditions import Conditions, interleaved, ratio_spread, timed
 
 from brdf import Lambertian
 from renderer import trace
@@ -196,41 +203,29 @@ def mitsuba_ray_scene(triangles: np.ndarray):
     return scene, time.perf_counter() - start
 
 
-def _interleaved_best(runs: dict, repeats: int) -> dict:
-    """Best seconds of each zero-argument callable, run in turn `repeats` times after one
-    warm-up call each (so that both renderers see the same machine load)."""
-    for fn in runs.values():
-        fn()
-    best = dict.fromkeys(runs, math.inf)
-    for _ in range(repeats):
-        for name, fn in runs.items():
-            start = time.perf_counter()
-            fn()
-            best[name] = min(best[name], time.perf_counter() - start)
-    return best
-
-
-def against_mitsuba(triangle_count: int, size: int, repeats: int = 3) -> dict:
+def against_mitsuba(triangle_count: int, size: int, repeats: int) -> dict:
     """Ray queries on one `triangle_count`-triangle terrain: `renderer.trace` against
     Mitsuba's `ray_intersect_preliminary` (closest hit) and `ray_test` (any hit) on the
-    same rays in this process (module docstring)."""
+    same rays in this process, and the two acceleration builds (module docstring)."""
     import drjit as dr
 
     from brdf.mitsuba.runtime import mitsuba
 
     mi = mitsuba()
     tri = terrain_triangles(triangle_count)
-    start = time.perf_counter()
+    builds = interleaved({"ours": timed(lambda: jax.block_until_ready(trace.build(tri))),
+                          "mitsuba": lambda: mitsuba_ray_scene(tri)[1]}, repeats)
     tree = jax.block_until_ready(trace.build(tri))
-    build_s = time.perf_counter() - start
-    m_scene, m_build_s = mitsuba_ray_scene(tri)
+    m_scene, _ = mitsuba_ray_scene(tri)
     closest = jax.jit(lambda tree, o, d: trace.intersect(tree, o, d))
     anyhit = jax.jit(lambda tree, o, d: trace.occluded(tree, o, d, tmax=jnp.inf))
     rays = {"coherent": terrain_view_rays(size), "incoherent": surface_rays(tri, size * size)}
+    build_ratio = ratio_spread(builds["ours"], builds["mitsuba"])
     out = {"triangles": int(len(tri)), "rays": size * size, "backend": tree.backend,
-           "build_s": round(build_s, 3), "mitsuba_build_s": round(m_build_s, 3),
-           "build_time_ratio_ours_over_mitsuba": round(build_s / m_build_s, 3)}
-    ratios = {"build_time_ours_over_mitsuba": out["build_time_ratio_ours_over_mitsuba"]}
+           "build_s": round(min(builds["ours"]), 3),
+           "mitsuba_build_s": round(min(builds["mitsuba"]), 3),
+           "build_time_ratio_ours_over_mitsuba": build_ratio}
+    ratios = {"build_time_ours_over_mitsuba": build_ratio}
     for kind, (o, d) in rays.items():
         oj, dj = jnp.asarray(o), jnp.asarray(d)
         m_ray = mi.Ray3f(mi.Point3f(*(mi.Float(o[:, k].copy()) for k in range(3))),
@@ -249,11 +244,11 @@ def against_mitsuba(triangle_count: int, size: int, repeats: int = 3) -> dict:
             dr.sync_thread()
             return hit
 
-        best = _interleaved_best({
-            "closest": lambda oj=oj, dj=dj: jax.block_until_ready(closest(tree, oj, dj)),
-            "mitsuba_closest": m_closest,
-            "any": lambda oj=oj, dj=dj: jax.block_until_ready(anyhit(tree, oj, dj)),
-            "mitsuba_any": m_any}, repeats)
+        seconds = interleaved({
+            "closest": timed(lambda oj=oj, dj=dj: jax.block_until_ready(closest(tree, oj, dj))),
+            "mitsuba_closest": timed(m_closest),
+            "any": timed(lambda oj=oj, dj=dj: jax.block_until_ready(anyhit(tree, oj, dj))),
+            "mitsuba_any": timed(m_any)}, repeats, warmup=True)
         hit, m_hit = closest(tree, oj, dj), m_closest()
         ours_tri = np.asarray(hit.triangle)
         m_valid = np.isfinite(np.asarray(m_hit.t))
@@ -262,11 +257,12 @@ def against_mitsuba(triangle_count: int, size: int, repeats: int = 3) -> dict:
         n = len(o)
         section = {}
         for query in ("closest", "any"):
-            ours_rate, m_rate = n / best[query], n / best[f"mitsuba_{query}"]
-            section[query] = {"rays_per_s": round(ours_rate), "mitsuba_rays_per_s": round(m_rate),
-                              "ratio_ours_over_mitsuba": round(ours_rate / m_rate, 3)}
-            ratios[f"{kind}_{query}_hit_ours_over_mitsuba"] = section[query][
-                "ratio_ours_over_mitsuba"]
+            ours_s, m_s = seconds[query], seconds[f"mitsuba_{query}"]
+            ratio = ratio_spread(m_s, ours_s)  # rays per second, ours over Mitsuba's
+            section[query] = {"rays_per_s": round(n / min(ours_s)),
+                              "mitsuba_rays_per_s": round(n / min(m_s)),
+                              "ratio_ours_over_mitsuba": ratio}
+            ratios[f"{kind}_{query}_hit_ours_over_mitsuba"] = ratio
         section["hit_fraction"] = round(float(np.mean(ours_tri >= 0)), 4)
         section["same_triangle_as_mitsuba"] = round(float(np.mean(ours_tri == m_tri)), 5)
         section["same_any_hit_as_mitsuba"] = round(float(np.mean(blocked == m_blocked)), 5)
@@ -285,21 +281,27 @@ def diffuse_only(scene):
     return dataclasses.replace(scene, materials=materials)
 
 
-def direct_against_mitsuba(scene, size: int, spp: int) -> dict:
-    """Mode `direct` with shadows against Mitsuba's `direct` integrator (module docstring)."""
+def direct_against_mitsuba(scene, size: int, spp: int, repeats: int) -> dict:
+    """Mode `direct` with shadows against Mitsuba's `direct` integrator, interleaved
+    (module docstring)."""
     options = RenderOptions(mode="direct", shadows=True, width=size, height=size, spp=spp)
-    ours = render(scene, options)
+    tree = trace.build(scene.geometry)
+    first = render(scene, options, tree=tree)  # compiles ours
     render_reference(scene, size, size, 1, seed=1)  # compiles Mitsuba's kernels
-    mitsuba = render_reference(scene, size, size, spp)
+    runs = interleaved({"ours": lambda: render(scene, options, tree=tree),
+                        "mitsuba": lambda: render_reference(scene, size, size, spp)}, repeats)
+    ours, mitsuba = runs["ours"][-1], runs["mitsuba"][-1]
+    ours_s = [r.render_s for r in runs["ours"]]
+    m_s = [r.render_s for r in runs["mitsuba"]]
     samples = size * size * spp
     return {
         "spp": spp,
-        "ours_compile_s": round(ours.compile_s, 3),
-        "ours_render_s": round(ours.render_s, 3),
-        "ours_samples_per_s": round(samples / ours.render_s),
-        "mitsuba_render_s": round(mitsuba.render_s, 3),
-        "mitsuba_samples_per_s": round(samples / mitsuba.render_s),
-        "time_ratio_ours_over_mitsuba": round(ours.render_s / mitsuba.render_s, 3),
+        "ours_compile_s": round(first.compile_s, 3),
+        "ours_render_s": round(min(ours_s), 3),
+        "ours_samples_per_s": round(samples / min(ours_s)),
+        "mitsuba_render_s": round(min(m_s), 3),
+        "mitsuba_samples_per_s": round(samples / min(m_s)),
+        "time_ratio_ours_over_mitsuba": ratio_spread(ours_s, m_s),
         "rel_mse_ours_vs_mitsuba": float(f"{rel_mse(ours.image, mitsuba.image):.4g}"),
         "mitsuba_warnings": list(mitsuba.warnings),
     }
@@ -308,7 +310,7 @@ def direct_against_mitsuba(scene, size: int, spp: int) -> dict:
 def benchmark_sections(args) -> dict:
     """Every section of this benchmark, by name (add new sections here)."""
     if args.only == "against_mitsuba":
-        return {"against_mitsuba": against_mitsuba(args.million, args.size)}
+        return {"against_mitsuba": against_mitsuba(args.million, args.size, args.repeats)}
     scenes = {}
     if CORNELL.exists():
         scenes["cornell_box"] = primary_rays(CORNELL, args.size)
@@ -317,34 +319,44 @@ def benchmark_sections(args) -> dict:
         write_terrain(path, args.million)
         scenes["million_triangles"] = primary_rays(path, args.size)
     sections = {"primary_rays": {"size": [args.size, args.size], "spp": 1, **scenes},
-                "against_mitsuba": against_mitsuba(args.million, args.size)}
+                "against_mitsuba": against_mitsuba(args.million, args.size, args.repeats)}
     if CORNELL.exists():
         cornell = load_stage(CORNELL).scene
         sections["direct_mode"] = {
             "size": [args.size, args.size],
-            "cornell_box": direct_against_mitsuba(cornell, args.size, args.direct_spp),
+            "cornell_box": direct_against_mitsuba(cornell, args.size, args.direct_spp,
+                                                  args.repeats),
             "cornell_box_diffuse": direct_against_mitsuba(diffuse_only(cornell), args.size,
-                                                          args.direct_spp),
+                                                          args.direct_spp, args.repeats),
         }
     return sections
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--size", type=int, default=512, help="image width and height")
-    parser.add_argument("--million", type=int, default=1_000_000, help="terrain triangles")
-    parser.add_argument("--direct-spp", type=int, default=16, help="spp of the direct section")
+    parser.add_argument("--size", type=int, default=None,
+                        help="image width and height (default 512)")
+    parser.add_argument("--million", type=int, default=None,
+                        help="terrain triangles (default 1,000,000)")
+    parser.add_argument("--direct-spp", type=int, default=None,
+                        help="spp of the direct section (default 16)")
+    parser.add_argument("--repeats", type=int, default=3,
+                        help="interleaved repetitions of each comparison with Mitsuba")
     parser.add_argument("--only", choices=("against_mitsuba",), default=None,
                         help="run one section only")
+    parser.add_argument("--quick", action="store_true",
+                        help="128 x 128 rays, 100,000 triangles, 4 spp in direct_mode")
     args = parser.parse_args()
-    report = {
+    args.size = args.size or (128 if args.quick else 512)
+    args.million = args.million or (100_000 if args.quick else 1_000_000)
+    args.direct_spp = args.direct_spp or (4 if args.quick else 16)
+    conditions = Conditions.start()
+    conditions.emit({
         "benchmark": "raycast",
+        "quick": args.quick,
         "device": jax.devices()[0].device_kind,
-        "platform": platform.platform(),
-        "cpu_count": os.cpu_count(),
         **benchmark_sections(args),
-    }
-    print(json.dumps(report, indent=2))
+    })
 
 
 if __name__ == "__main__":

@@ -185,7 +185,7 @@ class Conditions:
     def start(cls) -> Conditions:
         """Read the load average now; warn on stderr when it exceeds `LOAD_LIMIT`."""
         load = load_average()
-        now = datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
+        now = datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")
         conditions = cls(load, time.perf_counter(), now)
         if load[0] > LOAD_LIMIT:
             conditions.warn(f"load average {load[0]:.2f} before the run exceeds "

@@ -67,7 +67,7 @@ SUITE = (
 
 
 def now_utc() -> str:
-    return datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
+    return datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")
 
 
 def run_entry(entry: Entry, quick: bool, timeout_s: float) -> dict:
@@ -77,8 +77,8 @@ def run_entry(entry: Entry, quick: bool, timeout_s: float) -> dict:
     start = time.perf_counter()
     record = {"script": entry.script, "argv": argv[2:], "ok": False}
     try:
-        proc = subprocess.run(argv, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                              text=True, timeout=timeout_s)
+        proc = subprocess.run(argv, cwd=ROOT, capture_output=True, text=True,
+                              timeout=timeout_s)
     except subprocess.TimeoutExpired as exc:
         record["seconds"] = round(time.perf_counter() - start, 1)
         tail = (exc.stderr or b"")[-2000:]
