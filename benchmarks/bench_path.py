@@ -18,7 +18,7 @@ At `--size` × `--size` (default 256) and `max_depth = 8`:
    share; and `profile.stages`, the share of each stage of the bounce (named scopes) in the
    kernel time of the compiled loop under `jax.profiler`, with the busy fraction of the
    threads;
-5. the plot of error against time for both, written to `--plot` (PNG).
+5. the plot of error against time for both, written to `--plot` (PNG) when given.
 
 **Large scene** (`--large`, section `large_scene`, in place of the Cornell box): a generated
 stage (`write_large_stage`) of a 250,000-triangle terrain (diffuse) under 16 instances of one
@@ -391,7 +391,8 @@ def main() -> None:
     parser.add_argument("--size", type=int, default=None, help="default 256")
     parser.add_argument("--spp", type=int, nargs="+", default=None, help="default 4 16 64 256")
     parser.add_argument("--reference-spp", type=int, default=None, help="default 4096")
-    parser.add_argument("--plot", type=Path, default=Path("bench_path.png"))
+    parser.add_argument("--plot", type=Path, default=None,
+                        help="write the error-against-time plot here (PNG)")
     parser.add_argument("--repeats", type=int, default=3, help="interleaved repetitions")
     parser.add_argument("--large", action="store_true", help="run the large-scene section")
     parser.add_argument("--large-size", type=int, default=None, help="default 128")
@@ -419,7 +420,8 @@ def main() -> None:
     curves = repeated_curves(lambda spp, seed: ours(scene, tree, size, spp, seed),
                              lambda spp, seed: mitsuba(scene, size, spp, seed),
                              spp_list, reference, size * size, args.repeats)
-    plot(args.plot, *curves["points"], size)
+    if args.plot is not None:
+        plot(args.plot, *curves["points"], size)
     conditions.emit({
         "benchmark": "bench_path",
         "quick": args.quick,
@@ -431,7 +433,7 @@ def main() -> None:
         "curve": curves["curve"],
         "equal_error_time_ratio": curves["equal_error_time_ratio"],
         "profile": None if args.quick else profile_bounce(scene, tree, size),
-        "plot": str(args.plot),
+        "plot": None if args.plot is None else str(args.plot),
         "machine": machine,
         "wall_s": time.perf_counter() - start,
     }, indent=2)

@@ -45,10 +45,12 @@ class Entry:
     name: str
     script: str
     args: tuple[str, ...] = ()
+    full_args: tuple[str, ...] = ()
+    """Arguments of the full form only (outputs that the docs show, such as a plot)."""
 
     def argv(self, quick: bool) -> list[str]:
         return [sys.executable, str(ROOT / "benchmarks" / self.script), *self.args,
-                *(["--quick"] if quick else [])]
+                *(["--quick"] if quick else self.full_args)]
 
 
 SUITE = (
@@ -58,7 +60,8 @@ SUITE = (
     Entry("startup", "bench_startup.py"),
     Entry("measured", "bench_measured.py"),
     Entry("raycast", "bench_raycast.py"),
-    Entry("path", "bench_path.py", ("--plot", str(ROOT / "docs" / "images" / "bench_path.png"))),
+    Entry("path", "bench_path.py",
+          full_args=("--plot", str(ROOT / "docs" / "images" / "bench_path.png"))),
     Entry("path_large", "bench_path.py", ("--large",)),
     Entry("inverse", "bench_inverse.py"),
     Entry("batch", "bench_batch.py"),
