@@ -25,6 +25,7 @@ import dataclasses
 import json
 import math
 import sys
+import textwrap
 from pathlib import Path
 from typing import Any
 
@@ -258,7 +259,7 @@ def plot_history(folder: Path, output: Path) -> Path:
         ax.errorbar(xs, ys, yerr=[lo, hi], fmt="o-", capsize=3, ms=4)
         if figure.target is not None:
             ax.axhline(figure.target[1], color="grey", ls="--", lw=0.8)
-        ax.set_title(f"{figure.benchmark}: {figure.pointer.rsplit('/', 2)[-2:][0]}", fontsize=7)
+        ax.set_title(textwrap.fill(f"{figure.benchmark}: {figure.label}", 48), fontsize=6)
         ax.set_xticks(range(len(labels)), labels, fontsize=6, rotation=45)
         ax.tick_params(axis="y", labelsize=6)
     for ax in list(axes.flat)[len(FIGURES):]:
