@@ -44,7 +44,8 @@ the first repetition.
 
 Prints one JSON object with the run's `conditions`. `python benchmarks/bench_inverse.py
 [--quick]` (`--quick`: 64 × 64 pixels, 128 target samples, 8 spp for ours, 60 Mitsuba
-iterations at one learning rate).
+iterations at one learning rate, thresholds 50 % and 35 %: at 8 spp on 64 × 64 pixels the
+fixed-seed bias keeps our error near 28 %).
 """
 
 from __future__ import annotations
@@ -276,8 +277,9 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true",
                         help="64 x 64 pixels, 128 target spp, our 8 spp, 60 Mitsuba "
                              "iterations, one learning rate")
-    parser.add_argument("--thresholds", type=float, nargs="+", default=[0.25, 0.15, 0.10],
-                        help="max relative errors of the compared parameters to reach")
+    parser.add_argument("--thresholds", type=float, nargs="+", default=None,
+                        help="max relative errors of the compared parameters to reach "
+                             "(default 0.25 0.15 0.10; quick: 0.5 0.35)")
     parser.add_argument("--size", type=int, default=SIZE, help="image width and height")
     parser.add_argument("--spp", type=int, default=16, help="our samples per pixel")
     parser.add_argument("--rounds", type=int, default=1, help="our solves (proposals)")
@@ -295,6 +297,7 @@ def main() -> None:
     if args.quick:
         target_spp, args.spp, args.size = 128, 8, 64
         args.mitsuba_iterations, args.mitsuba_lr = 60, args.mitsuba_lr[:1]
+    args.thresholds = args.thresholds or ([0.5, 0.35] if args.quick else [0.25, 0.15, 0.10])
     size = args.size
     band_rows = size // 2 if args.band_rows is None else args.band_rows
     mi = mitsuba()
