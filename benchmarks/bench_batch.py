@@ -30,7 +30,9 @@ submitted at once, through the same `Runner`; target: at most 10 ms); and the ru
 free).
 
 Run: `.venv/bin/python benchmarks/bench_batch.py [--workers 2] [--count 1024] [--quick]`
-(`--quick`: 16 materials, 2 models, 32 x 32 renders, 2 seed batches)
+(`--quick`: 16 materials, one model (`ggx+lambert`), `glossy-corner` alone in mode `path` at
+32 x 32, 2 seed batches: the warm-ups, which compile in this process and load the kernels in
+every worker, are most of the time)
 
 The module imports JAX and the workbench inside its functions only: the workers of a
 `LocalCluster` start by importing the script that started them (Python's `spawn`), and
@@ -101,8 +103,8 @@ def fit_batch_run(paths, models, starts, seed, client):
     return wall, [(r.params, r.losses) for f in files for r in f.results]
 
 
-def scene_renders():
-    """Per scene: its `PairedRenders` arguments and the model sets to render."""
+def scene_renders(scenes):
+    """Per scene of `scenes`: its `PairedRenders` arguments and the model sets to render."""
     import numpy as np
 
     from brdf import Lambertian
@@ -112,7 +114,7 @@ def scene_renders():
     from renderer.usd import load_stage
 
     out = []
-    for name in SCENES:
+    for name in scenes:
         scene = load_stage(ROOT / "scenes" / name).scene
         sets = {"truth": {}}
         for record in filter(fittable, scene.materials):
@@ -124,7 +126,7 @@ def scene_renders():
     return out
 
 
-def render_batch_run(prepared, args, seed, client):
+def render_batch_run(prepared, modes, args, seed, client):
     from renderer.compare.paired import PairedRenders
 
     runner = Runner(client)
@@ -134,7 +136,7 @@ def render_batch_run(prepared, args, seed, client):
         renders = PairedRenders(scene, tree, width=args.width, height=args.width,
                                 spp_per_batch=args.spp, seed=seed, max_depth=4,
                                 runner=runner)
-        wanted = [(mode, name, models, args.batches) for mode in MODES
+        wanted = [(mode, name, models, args.batches) for mode in modes
                   for name, models in sets.items()]
         renders.prefetch(wanted)
         images += [renders.batches(*w) for w in wanted]
@@ -188,10 +190,12 @@ def main() -> None:
     parser.add_argument("--batches", type=int, default=None, help="seed batches (default 4)")
     parser.add_argument("--repeats", type=int, default=3, help="interleaved repetitions")
     parser.add_argument("--quick", action="store_true",
-                        help="16 materials, 2 models, 32 x 32 renders, 2 seed batches")
+                        help="16 materials, 1 model, 1 scene in mode path at 32 x 32, "
+                             "2 seed batches")
     args = parser.parse_args()
-    args.models = args.models or ("lambert,ggx+lambert" if args.quick else
+    args.models = args.models or ("ggx+lambert" if args.quick else
                                   "lambert,ggx+lambert,beckmann+lambert")
+    scenes, modes = (SCENES[:1], ("path",)) if args.quick else (SCENES, MODES)
     args.width = args.width or (32 if args.quick else 48)
     args.batches = args.batches or (2 if args.quick else 4)
     materials = 16 if args.quick else None
@@ -204,13 +208,13 @@ def main() -> None:
         t0 = time.perf_counter()
         paths = write_samples(Path(folder), args.count, materials)
         measure_s = time.perf_counter() - t0
-        prepared = scene_renders()
+        prepared = scene_renders(scenes)
 
         def fits(seed, client):
             return fit_batch_run(paths, models, args.starts, seed, client)
 
         def renders(seed, client):
-            return render_batch_run(prepared, args, seed, client)
+            return render_batch_run(prepared, modes, args, seed, client)
 
         fits(0, None)  # warm-up: compiles
         renders(0, None)
@@ -226,7 +230,7 @@ def main() -> None:
             noop_ms = overhead_ms(client)
             settings = list(client.run(worker_settings).values())
     fit_tasks = len(models) * -(-len(paths) // 16)
-    render_tasks = sum(len(MODES) * len(sets) * args.batches for *_, sets in prepared)
+    render_tasks = sum(len(modes) * len(sets) * args.batches for *_, sets in prepared)
     conditions.emit({
         "benchmark": "batch",
         "quick": args.quick,
@@ -236,7 +240,7 @@ def main() -> None:
                  "pairs_per_material": args.count, "starts": args.starts,
                  "identical": all(repr(a) == repr(b) for a, b in fit_pairs)},
         "renders": {**figures(render_tasks, render_s["here"], render_s["there"], args.workers),
-                    "scenes": list(SCENES), "modes": list(MODES),
+                    "scenes": list(scenes), "modes": list(modes),
                     "size": [args.width, args.width], "spp_per_batch": args.spp,
                     "identical": all(np.array_equal(a, b)
                                      for here, there in render_pairs
