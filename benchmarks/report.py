@@ -205,7 +205,9 @@ def table(path: Path) -> str:
         "",
         f"From `benchmarks/results/{path.name}`: commit `{commit}`"
         + (" with uncommitted changes" if data.get("dirty") else "")
-        + f", the benchmarks' {form}, started {data['started_utc']} on {cpus} CPUs "
+        + f", the benchmarks' {form}, started {data['started_utc']}"
+        + ("" if data.get("finished_utc") else " (interrupted: not every benchmark ran)")
+        + f" on {cpus} CPUs "
         f"({models}); load average before the suite {data['load_average_before'][0]:.2f}, "
         f"after {data.get('load_average_after', [float('nan')])[0]:.2f}.",
         "",

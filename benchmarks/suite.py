@@ -8,12 +8,13 @@ that no two compete for the CPUs. Its standard output must be one JSON object
 
 A benchmark that fails (non-zero exit, no JSON, past `--timeout`) is recorded with its exit
 status and the tail of its error output, and the suite goes on; the command exits 1 when any
-failed. The results file is written once, at the end, atomically
-(`common.atomic.atomic_path`): `{"commit", "dirty", "quick", "started_utc",
-"finished_utc", "load_average_before", "load_average_after", "benchmarks": {name: {"script",
-"argv", "ok", "seconds", "result" | "error"}}}`. With `--only`, the named benchmarks replace
-theirs in the file of the same commit and the others are kept, so that a suite can be run
-one benchmark at a time.
+failed. The results file is rewritten after each benchmark, atomically
+(`common.atomic.atomic_path`), so that an interrupted suite keeps the benchmarks it
+finished: `{"commit", "dirty", "quick", "started_utc", "finished_utc" (null until the last
+benchmark is done), "load_average_before", "load_average_after", "benchmarks": {name:
+{"script", "argv", "ok", "seconds", "result" | "error"}}}`. With `--only`, the named
+benchmarks replace theirs in the file of the same commit and the others are kept, so that a
+suite can be run one benchmark at a time.
 
 The file is named by the commit checked out (12 hex digits); `dirty` says that tracked files
 differed from it. `benchmarks/report.py` turns the newest file into the table of
@@ -106,6 +107,7 @@ def results_path(commit: str | None) -> Path:
     return RESULTS / f"{(commit or 'uncommitted')[:12]}.json"
 
 
+
 def run_suite(entries, quick: bool, timeout_s: float, merge: bool) -> tuple[Path, dict]:
     """Run `entries` in order and write the results file (module docstring)."""
     git = git_commit()
@@ -117,19 +119,27 @@ def run_suite(entries, quick: bool, timeout_s: float, merge: bool) -> tuple[Path
     if previous and previous.get("quick") != quick:
         raise SystemExit(f"{path} holds {'quick' if previous.get('quick') else 'full'} runs; "
                          f"run --only with the same --quick setting, or without --only")
+    data["finished_utc"] = None
     for entry in entries:
         data["benchmarks"][entry.name] = run_entry(entry, quick, timeout_s)
         status = "ok" if data["benchmarks"][entry.name]["ok"] else "FAILED"
         print(f"[bench] {entry.name}: {status} in {data['benchmarks'][entry.name]['seconds']} s",
               file=sys.stderr, flush=True)
+        write_results(path, data)
     data["finished_utc"] = now_utc()
+    write_results(path, data)
+    return path, data
+
+
+def write_results(path: Path, data: dict) -> None:
+    """Write `data` at `path` atomically, its benchmarks in `SUITE` order, with the load
+    average now."""
     data["load_average_after"] = load_average()
     data["benchmarks"] = {e.name: data["benchmarks"][e.name] for e in SUITE
                           if e.name in data["benchmarks"]}
-    RESULTS.mkdir(parents=True, exist_ok=True)
+    path.parent.mkdir(parents=True, exist_ok=True)
     with atomic_path(path) as tmp:
         tmp.write_text(json.dumps(data, indent=1, allow_nan=False) + "\n")
-    return path, data
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -75,7 +75,19 @@ def test_suite_runs_every_entry_goes_on_after_a_failure_and_writes_one_file(tmp_
     entries = (suite.Entry("bad", bad), suite.Entry("good", good), suite.Entry("noise", noise))
     monkeypatch.setattr(suite, "SUITE", entries)
     monkeypatch.setattr(suite, "RESULTS", tmp_path / "results")
+    seen = []  # the file as each benchmark starts: the ones before it are already written
+    run_entry = suite.run_entry
+
+    def recording(entry, quick, timeout_s):
+        target = suite.results_path(conditions.git_commit()["commit"])
+        seen.append(list(json.loads(target.read_text())["benchmarks"]) if target.is_file()
+                    else None)
+        return run_entry(entry, quick, timeout_s)
+
+    monkeypatch.setattr(suite, "run_entry", recording)
     path, data = suite.run_suite(entries, quick=True, timeout_s=60, merge=False)
+    assert seen == [None, ["bad"], ["bad", "good"]]
+    assert data["finished_utc"] is not None
     assert path.parent == tmp_path / "results" and path.suffix == ".json"
     written = json.loads(path.read_text())
     assert written == data and list(written["benchmarks"]) == ["bad", "good", "noise"]
