@@ -13,8 +13,8 @@ failed. The results file is rewritten after each benchmark, atomically
 finished: `{"commit", "dirty", "quick", "started_utc", "finished_utc" (null until the last
 benchmark is done), "load_average_before", "load_average_after", "benchmarks": {name:
 {"script", "argv", "ok", "seconds", "result" | "error"}}}`. With `--only`, the named
-benchmarks replace theirs in the file of the same commit and the others are kept, so that a
-suite can be run one benchmark at a time.
+benchmarks replace theirs in the file of the same commit and the others are kept (with the
+suite's first start and load), so that a suite can be run one benchmark at a time.
 
 The file is named by the commit checked out (12 hex digits); `dirty` says that tracked files
 differed from it. `benchmarks/report.py` turns the newest file into the table of
@@ -114,7 +114,8 @@ def run_suite(entries, quick: bool, timeout_s: float, merge: bool) -> tuple[Path
     path = results_path(git["commit"])
     previous = json.loads(path.read_text()) if merge and path.is_file() else {}
     data = {"commit": git["commit"], "dirty": git["dirty"], "quick": quick,
-            "started_utc": now_utc(), "load_average_before": load_average(),
+            "started_utc": previous.get("started_utc", now_utc()),
+            "load_average_before": previous.get("load_average_before", load_average()),
             "benchmarks": dict(previous.get("benchmarks", {}))}
     if previous and previous.get("quick") != quick:
         raise SystemExit(f"{path} holds {'quick' if previous.get('quick') else 'full'} runs; "

@@ -100,6 +100,7 @@ def test_suite_runs_every_entry_goes_on_after_a_failure_and_writes_one_file(tmp_
     # --only: one entry again, the others kept
     _, again = suite.run_suite(entries[1:2], quick=True, timeout_s=60, merge=True)
     assert list(again["benchmarks"]) == ["bad", "good", "noise"]
+    assert again["started_utc"] == written["started_utc"]
     with pytest.raises(SystemExit, match="quick"):
         suite.run_suite(entries[1:2], quick=False, timeout_s=60, merge=True)
 
