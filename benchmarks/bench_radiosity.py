@@ -16,19 +16,22 @@ at each patch budget, and the command's seconds; prints one JSON object.
    fresh interpreter, for each scene of `--scenes` (default `scenes/cornell-glossy.usda` and
    the Cornell box): wall seconds and CPU seconds (user + system of the child), against the
    reference measured in the same run, the same command in mode `path` (16 spp, the
-   default): `ratio` is radiosity's wall seconds over path's. Target: at most
-   `TARGET_S` wall seconds, compile included. `load` is the 1-minute load average before
-   and after (other work on the machine slows both).
+   default), the two interleaved (`conditions.interleaved`, at least three rounds): the
+   median wall and CPU seconds of each with their spread, and `ratio`, radiosity's wall
+   seconds over path's. Target: at most `TARGET_S` wall seconds, compile included.
+
+The JSON carries the run's `conditions` (`benchmarks/conditions.py`: load before and after,
+machine, versions, commit). `--quick` measures two budgets (512, 2048) at 256 spp per batch
+and the command on `cornell-glossy` only.
 
 Run: `.venv/bin/python benchmarks/bench_radiosity.py [--budgets 512,1024,2048,4096]
-[--size 16] [--spp 1024] [--batches 4]`
+[--size 16] [--spp 1024] [--batches 4] [--quick]`
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import os
 import resource
 import subprocess
 import sys
@@ -37,6 +40,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from conditions import Conditions, interleaved, ratio_spread, spread
 from scipy import ndimage
 
 from renderer import trace
@@ -106,6 +110,22 @@ def command(scene: Path, mode: str) -> dict:
             "stages": [line for line in proc.stderr.splitlines() if " in " in line]}
 
 
+def command_figures(scene: Path, repeats: int) -> dict:
+    """`command` in both modes, interleaved `repeats` times: medians with their spread, the
+    per-round wall ratio radiosity / path, and whether the median meets `TARGET_S`."""
+    runs = interleaved({mode: (lambda mode=mode: command(scene, mode))
+                        for mode in ("radiosity", "path")}, repeats)
+    out = {mode: {"wall_s": spread([r["wall_s"] for r in results]),
+                  "cpu_s": spread([r["cpu_s"] for r in results]),
+                  "stages": results[-1]["stages"]}
+           for mode, results in runs.items()}
+    out["ratio"] = ratio_spread([r["wall_s"] for r in runs["radiosity"]],
+                                [r["wall_s"] for r in runs["path"]])
+    out["target_s"] = TARGET_S
+    out["meets_target"] = out["radiosity"]["wall_s"]["median"] <= TARGET_S
+    return out
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--budgets", default="512,1024,2048,4096")
@@ -113,24 +133,19 @@ def main() -> None:
     parser.add_argument("--spp", type=int, default=1024)
     parser.add_argument("--batches", type=int, default=4)
     parser.add_argument("--scenes", default=f"scenes/cornell-glossy.usda,{CORNELL}")
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--quick", action="store_true",
+                        help="two budgets at 256 spp, the command on cornell-glossy only")
     args = parser.parse_args()
-    load_before = os.getloadavg()[0]
-    commands = {}
-    for scene in args.scenes.split(","):
-        radiosity, path = command(Path(scene), "radiosity"), command(Path(scene), "path")
-        commands[Path(scene).name] = {"radiosity": radiosity, "path": path,
-                                      "ratio": round(radiosity["wall_s"] / path["wall_s"], 3),
-                                      "target_s": TARGET_S,
-                                      "meets_target": radiosity["wall_s"] <= TARGET_S}
+    if args.quick:
+        args.budgets, args.spp, args.scenes = "512,2048", 256, "scenes/cornell-glossy.usda"
+    conditions = Conditions.start()
+    commands = {Path(scene).name: command_figures(Path(scene), args.repeats)
+                for scene in args.scenes.split(",")}
     rows = budgets([int(b) for b in args.budgets.split(",")], args.size, args.spp,
                    args.batches)
-    print(json.dumps({
-        "command": commands,
-        "budgets": rows,
-        "size": args.size, "spp": args.spp, "batches": args.batches,
-        "load": [round(load_before, 2), round(os.getloadavg()[0], 2)],
-        "cpus": len(os.sched_getaffinity(0)),
-    }, indent=1))
+    conditions.emit({"command": commands, "budgets": rows, "size": args.size,
+                     "spp": args.spp, "batches": args.batches, "quick": args.quick})
 
 
 if __name__ == "__main__":
