@@ -9,6 +9,11 @@ with LLVM's optimisation off (`--xla_backend_optimization_level=0
 JAX starts its backend): a render kernel compiles in about 0.55× the time, and renders the
 same image to the bit (the Cornell box in `path` and `direct`, checked). The commands and
 the benchmarks keep XLA's default optimisation.
+
+**The quick subset.** Every test outside `QUICK_FILES` is marked `slow` (it compiles a
+render kernel or a fit, or runs Mitsuba); `./run.sh test -m "not slow"` runs the rest, the
+checks of files, options, samples, random numbers, solvers' bookkeeping and the benchmarks'
+own machinery, in well under a minute. CI runs everything.
 """
 
 from __future__ import annotations
@@ -33,6 +38,20 @@ SHARED_DATA = ROOT.parent / "shared" / "data"
 jax.config.update("jax_compilation_cache_dir", str(ROOT / ".cache" / "jax"))
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 os.environ.setdefault("TQDM_DISABLE", "1")
+
+
+QUICK_FILES = frozenset({
+    "test_aot_cache.py", "test_benchmarks.py", "test_camera.py", "test_dependencies.py",
+    "test_formats.py", "test_lm.py", "test_progress.py", "test_rescue.py", "test_rng.py",
+    "test_samples.py", "test_startup.py",
+})
+"""The test files of the quick subset (module docstring)."""
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        if item.path.name not in QUICK_FILES:
+            item.add_marker(pytest.mark.slow)
 
 
 def random_hemisphere(rng: np.random.Generator, n: int, grazing_fraction: float = 0.1):

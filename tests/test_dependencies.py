@@ -60,10 +60,15 @@ def distributions_of(module: str) -> frozenset[str]:
     return frozenset()
 
 
+BENCHMARK_MODULES = frozenset(p.stem for p in (ROOT / "benchmarks").glob("*.py"))
+"""The benchmark scripts and their helpers, which tests import by name (`conditions`)."""
+
+
 def third_party_imports(path: Path) -> set[str]:
     """Top-level names of the absolute imports in `path` that are neither the standard
-    library, the project's packages, nor modules next to it (`conftest`, `bench_raycast`)."""
-    local = {p.stem for p in path.parent.glob("*.py")}
+    library, the project's packages, modules next to it (`conftest`, `bench_raycast`), nor
+    the benchmarks' modules."""
+    local = {p.stem for p in path.parent.glob("*.py")} | BENCHMARK_MODULES
     names = set()
     for node in ast.walk(ast.parse(path.read_text(), str(path))):
         if isinstance(node, ast.Import):
