@@ -6,9 +6,10 @@ quick backend for the tests' kernels, and helpers for random directions in the l
 thousand samples), so compiling them costs far more than running them. The tests compile
 with LLVM's optimisation off (`--xla_backend_optimization_level=0
 --xla_llvm_disable_expensive_passes=true`, appended to any `XLA_FLAGS` already set, before
-JAX starts its backend): a render kernel compiles in about 0.55× the time, and renders the
-same image to the bit (the Cornell box in `path` and `direct`, checked). The commands and
-the benchmarks keep XLA's default optimisation.
+JAX starts its backend): the Cornell box's `path` and `direct` kernels compile in 0.55-0.6×
+the time and render the same images to the bit; `tests/test_path.py` alone takes 113 s of
+CPU against 138 s (render-bound tests gain little: their kernels run at about the same
+speed). The commands and the benchmarks keep XLA's default optimisation.
 
 **The quick subset.** Every test outside `QUICK_FILES` is marked `slow` (it compiles a
 render kernel or a fit, or runs Mitsuba); `./run.sh test -m "not slow"` runs the rest, the
