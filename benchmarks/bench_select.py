@@ -11,8 +11,15 @@ each run (compile included: a fresh process compiles each mode once per scene).
 A material that the short run calls `undecided` agrees when the long run's choice is the
 short run's chosen model; a decided choice must be the same model.
 
-Prints one JSON object: `agreement` (fraction of materials), `time_s`, `time_16x_s`,
-`ratio` (the long run's time over the short one's) and the per-material table.
+**The pairs' variance reduction**: each candidate decision of the short run records its
+pairing gain (`renderer.statistics.errors.pair_gain`: the variance two independent renders
+would give the difference, over the paired difference's, with the truth's samples shared);
+the script reports its median and range over the candidates whose pair is not identical
+(an exact candidate's difference has no variance at all).
+
+Prints one JSON object: `agreement` (fraction of materials), `undecided` (materials the
+short run left undecided), `time_s`, `time_16x_s`, `ratio` (the long run's time over the
+short one's), `pair_gain` and the per-material table.
 
 `python benchmarks/bench_select.py [--quick]` (`--quick`: one scene, smaller images).
 """
@@ -22,10 +29,13 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import math
 import platform
 import tempfile
 import time
 from pathlib import Path
+
+import numpy as np
 
 from common import compilation_cache
 from renderer.compare import CompareOptions, compare_scenes
@@ -40,10 +50,16 @@ OPTIONS = CompareOptions(models=("lambert", "ggx", "ggx+lambert"), modes=("path"
                          scene_pairs=20_000, fit=FitSettings(count=4000, starts=2))
 
 
-def _choices(results: dict) -> dict:
-    return {f"{Path(s['scene']).stem}:{m.rsplit('/', 1)[-1]}": (c["model"], c["status"])
-            for s in results["scenes"]
-            for m, c in (s.get("selection") or {}).get("materials", {}).items()}
+def _choices(results) -> dict:
+    return {f"{Path(s.scene).stem}:{m.rsplit('/', 1)[-1]}": (c.model, c.status.value)
+            for s in results.scenes if s.selection
+            for m, c in s.selection.materials.items()}
+
+
+def _pair_gains(results) -> list[float]:
+    return sorted(d.pair_gain for s in results.scenes if s.selection
+                  for c in s.selection.materials.values() for d in c.candidates
+                  if math.isfinite(d.pair_gain))
 
 
 def _agree(short: tuple, long: tuple) -> bool:
@@ -72,6 +88,7 @@ def main() -> None:
     short, full = _choices(short_results), _choices(long_results)
     rows = {k: {"short": short[k], "long": full.get(k)} for k in short}
     agree = [_agree(v["short"], v["long"]) for v in rows.values() if v["long"]]
+    gains = _pair_gains(short_results)
     print(json.dumps({
         "benchmark": "selection agreement with 16x the samples",
         "machine": platform.processor() or platform.machine(),
@@ -79,9 +96,13 @@ def main() -> None:
         "spp": [options.spp, options.max_spp], "spp_16x": [long.spp, long.max_spp],
         "materials": len(agree),
         "agreement": sum(agree) / max(len(agree), 1),
+        "undecided": sum(v["short"][1] == "undecided" for v in rows.values()),
         "time_s": round(short_s, 1),
         "time_16x_s": round(long_s, 1),
         "ratio": round(long_s / short_s, 2),
+        "pair_gain": {"median": float(np.median(gains)) if gains else None,
+                      "min": gains[0] if gains else None, "max": gains[-1] if gains else None,
+                      "candidates": len(gains)},
         "decisions": rows,
     }, indent=1))
 

@@ -203,9 +203,12 @@ def compare_command(
     height: Annotated[int, Opt(min=1, help="image height")] = 96,
     max_depth: Annotated[int, Opt(help="path length limit (Mitsuba's max_depth)",
                                   callback=_max_depth)] = 8,
-    tolerance: Annotated[float, Opt(help="selection: the largest relative RMS error of a "
-                                         "material's swap that is good enough",
+    tolerance: Annotated[float, Opt(help="selection and local against global: the largest "
+                                         "error E that is good enough (with --error pixel: "
+                                         "RMS relative error per pixel)",
                                     callback=_positive_finite)] = 0.05,
+    error: Annotated[str, Opt(help="weighting of the error E: pixel (RMS relative error per "
+                                   "pixel) or energy (relative error of the energy)")] = "pixel",
     confidence: Annotated[float, Opt(help="one-sided confidence level of the error bounds "
                                           "the selection decides on")] = 0.95,
     fit_weighting: Annotated[str, Opt("--fit-weighting", help="fit to the uniform plan "
@@ -243,7 +246,7 @@ def compare_command(
             modes=tuple(m.strip() for m in modes.split(",") if m.strip()),
             width=width, height=height, spp=spp, batches=batches, max_spp=max_spp,
             reference_spp=reference_spp, max_depth=max_depth, tolerance=tolerance,
-            confidence=confidence, fit_weighting=fit_weighting, seed=seed,
+            confidence=confidence, error=error, fit_weighting=fit_weighting, seed=seed,
             fit=FitSettings(count=samples, seed=seed))
     except ValueError as exc:  # an unknown model or mode name, inconsistent options
         raise usage_error(exc, "--models / --modes / the selection options") from None
@@ -260,12 +263,9 @@ def compare_command(
                                      progress=step, client=client, unit_progress=True)
     except (OSError, RuntimeError) as exc:  # a cluster that cannot be reached or used
         _fail(exc)
-    errors = [e for s in results["scenes"] for e in s.get("errors", [])]
-    for s in results["scenes"]:
-        chosen = {k.rsplit("/", 1)[-1]: v["model"] + ("" if v["status"] == "decided"
-                                                       else " (undecided)")
-                  for k, v in (s.get("selection") or {}).get("materials", {}).items()}
-        typer.echo(f"{s['scene']}: selected {chosen}")
+    errors = [e for s in results.scenes for e in s.errors]
+    for s in results.scenes:
+        typer.echo(f"{s.scene}: selected {s.selection.chosen() if s.selection else {}}")
     for e in errors:
         typer.echo(f"failed: {e}", err=True)
     typer.echo(f"report: {output / 'report.html'}")

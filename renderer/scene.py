@@ -538,6 +538,11 @@ class Scene:
       ground truths and every candidate, so that swapping models never recompiles.
     - `textures`: the images and texture nodes the materials read
       (`renderer.textures.SceneTextures`), or None when no material is textured.
+    - `proposal`: per material, the model that BRDF sampling draws directions from (each
+      sample weighted by the material's own model over the proposal's pdf,
+      `renderer.integrators.materials.MaterialDispatch.sample`), or None: each material's
+      own model. A paired comparison sets the ground truths, so that the truth and a
+      candidate draw the same directions; each must be in `layout`.
     """
 
     geometry: Geometry
@@ -551,6 +556,7 @@ class Scene:
         default_factory=dict)
     layout: MaterialLayout | None = None
     textures: SceneTextures | None = None
+    proposal: tuple[AbstractBRDF, ...] | None = None
 
     @property
     def light_types(self) -> tuple[str, ...]:

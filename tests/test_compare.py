@@ -36,16 +36,15 @@ def _refuse_constant(name):
 def run(tmp_path_factory):
     out = tmp_path_factory.mktemp("compare")
     cache = tmp_path_factory.mktemp("compare-cache")
-    results = compare_scenes([ROOT / "scenes" / "glossy-corner.usda"], OPTIONS, out,
-                             cache_dir=cache)
+    compare_scenes([ROOT / "scenes" / "glossy-corner.usda"], OPTIONS, out, cache_dir=cache)
+    results = json.loads((out / "results.json").read_text(), parse_constant=_refuse_constant)
     return out, results, results["scenes"][0]
 
 
 def test_files_are_written_and_the_json_is_strict(run):
     out, results, scene = run
     assert (out / "report.html").stat().st_size > 10_000  # inlined images
-    on_disk = json.loads((out / "results.json").read_text(), parse_constant=_refuse_constant)
-    assert on_disk["scenes"][0]["scene"].endswith("glossy-corner.usda")
+    assert results["scenes"][0]["scene"].endswith("glossy-corner.usda")
     scene_dir = out / "glossy-corner"
     for name in ("reference.exr", "path__truth.exr", "path__selected.exr", "fitted_ggx.usda",
                  "fitted_ggx_scene.usda"):
@@ -100,9 +99,10 @@ def test_local_modes_miss_the_interreflection(run):
     for mode in ("direct", "direct+shadows"):
         regions = scene["local_vs_global"][mode]["regions"]
         for name in ("/World/Looks/Aluminium", "/World/Looks/Ball"):
-            assert regions[name]["decision"] == "needs global illumination", (mode, name)
+            assert regions[name]["verdict"] == "needs global illumination", (mode, name)
+            assert regions[name]["missed"]["lower"] > 0  # the light it misses, bounded
         for name in WALLS:
-            assert regions[name]["decision"] != "local suffices", (mode, name)
+            assert regions[name]["verdict"] != "local suffices", (mode, name)
 
 
 def test_scene_pairs_and_costs_are_reported(run):
@@ -115,8 +115,9 @@ def test_scene_pairs_and_costs_are_reported(run):
     for name in WALLS:
         assert pairs[name]["losses"]["ggx"]["rel"] < pairs[name]["losses"]["lambert"]["rel"]
     cost = scene["cost"]
-    assert set(cost["models_ns"]) == {"lambert", "ggx"}
-    assert all(np.isfinite(v) and v > 0 for v in cost["models_ns"].values())
+    assert set(cost["models"]) == {"lambert", "ggx"}
+    assert all(np.isfinite(c["ns"]) and c["ns"] > 0 and c["spread_ns"] >= 0
+               for c in cost["models"].values())
     assert cost["mix_selected_ns"] > 0 and cost["mix_truth_ns"] > 0
 
 

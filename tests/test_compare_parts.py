@@ -14,9 +14,9 @@ import pytest
 from conftest import ROOT
 
 from renderer.compare.cache import Cache, content_key, stage_fingerprint
-from renderer.compare.selection import CandidateDecision, _choice, combine, rank
+from renderer.compare.selection import CandidateDecision, Status, choice, rank
 from renderer.statistics import metrics
-from renderer.statistics.errors import relative_error, relative_error_to
+from renderer.statistics.errors import Decision, relative_error, relative_error_to
 
 SHAPE = (16, 16, 3)
 
@@ -52,15 +52,15 @@ def test_an_exact_candidate_has_error_zero_and_decides_good():
     truth = rng.uniform(0, 1, (4, *SHAPE))
     e = relative_error(truth.copy(), truth)
     assert (e.value, e.lower, e.upper, e.squared_se) == (0.0, 0.0, 0.0, 0.0)
-    assert e.decide(1e-6) == "good"
+    assert e.decide(1e-6) is Decision.good
 
 
 def test_decisions_follow_the_bounds():
     rng = np.random.default_rng(3)
     far = relative_error(*_batches(rng, 0.3))
-    assert far.decide(0.05) == "bad" and far.decide(0.6) == "good"
+    assert far.decide(0.05) is Decision.bad and far.decide(0.6) is Decision.good
     noisy = relative_error(*_batches(rng, 0.05, batches=3, noise=1.0, shared=False))
-    assert noisy.decide(0.05) == "undecided"
+    assert noisy.decide(0.05) is Decision.undecided
 
 
 def test_relative_error_is_scale_invariant_and_takes_a_region():
@@ -87,21 +87,24 @@ def test_relative_error_rejects_too_few_batches_and_bad_levels(bad):
 def _decision(model, verdict):
     rng = np.random.default_rng(0)
     e = relative_error(*_batches(rng, 0.0))
-    return CandidateDecision(model, verdict, e, None, 16)
+    return CandidateDecision(model=model, decision=Decision(verdict), image=e, region=None,
+                             spp=16, pair_gain=1.0)
 
 
 def test_the_cheapest_good_candidate_wins_and_undecided_ones_are_said():
-    assert combine(["good", "good"]) == "good"
-    assert combine(["good", "undecided"]) == "undecided"
-    assert combine(["undecided", "bad"]) == "bad"
+    good, bad, undecided = Decision.good, Decision.bad, Decision.undecided
+    assert Decision.combine([good, good]) is good
+    assert Decision.combine([good, undecided]) is undecided
+    assert Decision.combine([undecided, bad]) is bad
     assert rank(["ggx+lambert", "ggx", "lambert"]) == ["lambert", "ggx", "ggx+lambert"]
     assert rank(["ggx", "phong"], {"ggx": 10.0, "phong": 5.0}) == ["phong", "ggx"]
-    chosen = _choice("m", [_decision("lambert", "bad"), _decision("ggx", "good")])
-    assert (chosen.model, chosen.status) == ("ggx", "decided")
-    hedged = _choice("m", [_decision("lambert", "undecided"), _decision("ggx", "good")])
-    assert (hedged.model, hedged.status) == ("ggx", "undecided")
-    none = _choice("m", [_decision("lambert", "bad"), _decision("ggx", "bad")])
-    assert (none.model, none.status) == ("truth", "decided")
+    chosen = choice("m", [_decision("lambert", "bad"), _decision("ggx", "good")])
+    assert (chosen.model, chosen.status, chosen.label) == ("ggx", Status.decided, "ggx")
+    hedged = choice("m", [_decision("lambert", "undecided"), _decision("ggx", "good")])
+    assert (hedged.model, hedged.status, hedged.label) == ("ggx", Status.undecided, "ggx?")
+    none = choice("m", [_decision("lambert", "bad"), _decision("ggx", "bad")])
+    assert (none.model, none.status) == ("truth", Status.decided)
+    assert all(d.message for d in Decision) and all(s.message for s in Status)
 
 
 def test_metrics_keep_their_meaning_at_any_brightness():

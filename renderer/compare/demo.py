@@ -48,12 +48,10 @@ def main(argv=None) -> int:
                              progress=lambda label: print(
                                  f"[{time.perf_counter() - start:6.1f} s] {label}", flush=True))
     failed = 0
-    for scene in results["scenes"]:
-        materials = scene.get("selection", {}).get("materials", {})
-        chosen = {Path(k).name: f"{v['model']}" + ("" if v["status"] == "decided" else "?")
-                  for k, v in materials.items()}
-        print(f"{Path(scene['scene']).name}: selected {chosen}")
-        for error in scene.get("errors", []):
+    for scene in results.scenes:
+        print(f"{Path(scene.scene).name}: selected "
+              f"{scene.selection.chosen() if scene.selection else {}}")
+        for error in scene.errors:
             print(f"  error: {error}")
             failed += 1
     print(f"report: {out / 'report.html'}  ({time.perf_counter() - start:.0f} s)")

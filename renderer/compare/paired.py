@@ -10,6 +10,16 @@ sets), so each mode compiles once for the whole comparison; the compile count an
 are kept per mode. Images are kept in memory (and, with a cache, on disk) by the content
 key of their render, so a set is rendered at most once per batch.
 
+**Shared samples** (`share_samples`, the default): every set is rendered with the ground
+truths as its sampling proposal (`renderer.scene.Scene.proposal`): at every path vertex the
+truth and a candidate draw the same direction from the truth's sampler, and each weighs it
+by its own BRDF value over that sampler's pdf
+(`renderer.integrators.materials.MaterialDispatch.sample`, the detached sampling that the
+image fits use). Paired paths then differ only in their BRDF values, however differently
+the two models would sample (a tabulated truth and an analytic candidate); the estimate
+stays unbiased wherever the truth's sampler covers the candidate's hemisphere, which every
+model's sampler does. Russian roulette still decides on each path's own throughput.
+
 Each batch is a unit of work (`renderer.compare.units`): `prefetch` runs many at once, in
 this process or on a Dask cluster (`common.units.Runner`), and `batches` reads them back.
 """
@@ -29,8 +39,9 @@ from renderer.rendering import RenderOptions
 from renderer.scene import Scene
 
 GLOBAL_MODE = "path"
-MODES = ("opengl", "direct", "direct+shadows", GLOBAL_MODE)
-"""The comparison's modes: `direct+shadows` is `direct` with shadow rays."""
+COMPARISON_MODES = ("opengl", "direct", "direct+shadows", GLOBAL_MODE)
+"""The comparison's modes (not `renderer.rendering.MODES`, the integrators by name):
+`direct+shadows` is `direct` with shadow rays."""
 
 
 def batch_seed(seed: int, batch: int) -> int:
@@ -40,9 +51,9 @@ def batch_seed(seed: int, batch: int) -> int:
 
 def render_options(mode: str, *, width: int, height: int, spp: int, seed: int,
                    max_depth: int) -> RenderOptions:
-    """The `RenderOptions` of a comparison mode (`MODES`)."""
-    if mode not in MODES:
-        raise ValueError(f"unknown mode {mode!r}; known: {', '.join(MODES)}")
+    """The `RenderOptions` of a comparison mode (`COMPARISON_MODES`)."""
+    if mode not in COMPARISON_MODES:
+        raise ValueError(f"unknown mode {mode!r}; known: {', '.join(COMPARISON_MODES)}")
     base = dict(width=width, height=height, spp=spp, seed=seed, progress=False)
     if mode == "direct+shadows":
         return RenderOptions(mode="direct", shadows=True, **base)
@@ -84,13 +95,17 @@ class PairedRenders:
       render unit's content key), and read back from; None: in memory only.
     - `scene_key`: a key of where the scene came from (the stage fingerprint), part of every
       render's key.
+    - `share_samples`: draw every set's directions from the ground truths' samplers
+      (module docstring); False: each material samples by its own model.
     """
 
     def __init__(self, scene: Scene, tree, *, width: int, height: int,
                  spp_per_batch: int, seed: int, max_depth: int, runner: Runner | None = None,
-                 cache: Cache | None = None, scene_key: str = ""):
+                 cache: Cache | None = None, scene_key: str = "", share_samples: bool = True):
         if scene.layout is None:
             raise ValueError("PairedRenders needs a scene with the layout of every model set")
+        if share_samples:
+            scene = dataclasses.replace(scene, proposal=tuple(r.model for r in scene.materials))
         self.scene, self.tree = scene, tree
         self.width, self.height = width, height
         self.spp_per_batch, self.seed, self.max_depth = spp_per_batch, seed, max_depth

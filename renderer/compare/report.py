@@ -2,14 +2,19 @@
 
 Per scene:
 
+- which pixels the figures cover: the emitters in view are left out of every one (their
+  count, and each light's), so that a light the camera sees cannot hide an error;
 - the **selection**: per material, the chosen model and whether the choice is decided, and
   for every candidate tried its paired error `E` against the truth (image and region, with
-  the confidence interval) and the samples per pixel it took; with `--fit-weighting scene`,
-  the uniform fits' selection beside it;
-- **speed against error** per material: each candidate's measured shading cost against its
-  error with its interval (the Pareto front: no other candidate is both cheaper and more
-  accurate), and the BRDF time per path vertex of the truth and the selected mix;
-- **local against global**: per material region, each local mode's error against `path`;
+  the confidence interval), the samples per pixel it took and the pairing's variance gain;
+  with `--fit-weighting scene`, the uniform fits' selection beside it;
+- **speed against error** per material: each candidate's measured shading cost (median of
+  interleaved rounds, with its spread) against its error with its interval (the Pareto
+  front: no other candidate is both cheaper and more accurate), and the BRDF time per path
+  vertex of the truth and the selected mix;
+- **local against global**: per material region, each local mode's verdict, next to the
+  share of the region's light it misses, its error `E` against `path` and its FLIP against
+  the reference;
 - the **scene-weighted BRDF losses** of each candidate (where the scene's paths meet it);
 - the image grid (the Mitsuba reference; every mode × model set with its FLIP map) and the
   table of metrics against the reference, with the compile count and seconds per mode.
@@ -87,25 +92,27 @@ def _pareto_plots(scene: dict) -> str:
         points, labels = [], []
         for c in choice["candidates"]:
             e = c["region"] or c["image"]
-            x = costs.get("models_ns", {}).get(c["model"])
-            if x is None or e["value"] is None:
+            cost = (costs.get("models") or {}).get(c["model"])
+            if cost is None or cost["ns"] is None or e["value"] is None:
                 continue
-            ax.errorbar(x, e["value"], yerr=[[e["value"] - e["lower"]],
-                                             [e["upper"] - e["value"]]], fmt="o", ms=4)
+            x = cost["ns"]
+            ax.errorbar(x, e["value"], xerr=[[cost["spread_ns"] / 2], [cost["spread_ns"] / 2]],
+                        yerr=[[e["value"] - e["lower"]], [e["upper"] - e["value"]]],
+                        fmt="o", ms=4)
             ax.annotate(c["model"], (x, e["value"]), fontsize=7)
             points.append((x, e["value"]))
             labels.append(c["model"])
         front = sorted((points[i] for i in pareto_front(points)), key=lambda p: p[0])
         if front:
             ax.plot(*zip(*front, strict=True), "k--", lw=0.8)
-        truth = costs.get("truth_ns", {}).get(material)
+        truth = ((costs.get("truth") or {}).get(material) or {}).get("ns")
         if truth is not None:
             ax.axvline(truth, color="grey", lw=0.8, ls=":")
             ax.annotate("truth", (truth, 0), fontsize=7, color="grey")
         ax.axhline(scene["selection"]["tolerance"], color="red", lw=0.8)
         ax.set_title(material.rsplit("/", 1)[-1], fontsize=9)
-        ax.set_xlabel("shading cost (ns / sample)", fontsize=8)
-        ax.set_ylabel("error E against the truth", fontsize=8)
+        ax.set_xlabel("shading cost (ns / sample; bar: spread)", fontsize=8)
+        ax.set_ylabel(f"error E ({scene['selection']['error']}) against the truth", fontsize=8)
         ax.grid(True, alpha=0.3)
     fig.tight_layout()
     return f"<img src='{_figure_png(fig)}'>"
@@ -125,24 +132,43 @@ def _selection_html(sel: dict, title: str) -> str:
         for k, cand in enumerate(tried):
             head = [f"<td rowspan={len(tried)}>{v}</td>" for v in
                     (_fmt(material), f"<b>{_fmt(c['model'])}</b>", _fmt(c["status"]))] if k == 0 else []
-            body = (["<td colspan=5>no candidate</td>"] if cand is None else
+            body = (["<td colspan=6>no candidate</td>"] if cand is None else
                     [f"<td>{v}</td>" for v in (_fmt(cand["model"]), _fmt(cand["decision"]),
                                                _interval(cand["image"]), _interval(cand["region"]),
-                                               _fmt(cand["spp"]))])
+                                               _fmt(cand["spp"]), _fmt(cand["pair_gain"]))])
             rows.append(head + body)
-    return _table(f"{title} ({sel['mode']}, tolerance {_fmt(sel['tolerance'])} on E, confidence "
-                  f"{_fmt(sel['confidence'])})",
+    return _table(f"{title} ({sel['mode']}, tolerance {_fmt(sel['tolerance'])} on E weighted "
+                  f"by {_fmt(sel['error'])}, confidence {_fmt(sel['confidence'])})",
                   ["material", "selected", "status", "candidate", "decision",
-                   "E image [bounds]", "E region [bounds]", "spp"], rows)
+                   "E image [bounds]", "E region [bounds]", "spp",
+                   "pairing gain (variance of independent / paired)"], rows)
 
 
-def _local_global_html(lvg: dict) -> str:
-    rows = [[f"<td>{_fmt(mode)}</td>", f"<td>{_fmt(name)}</td>", f"<td>{_interval(e)}</td>",
-             f"<td>{_fmt(e.get('decision'))}</td>"]
-            for mode, errors in lvg.items()
-            for name, e in [("whole image", errors["image"]), *errors["regions"].items()]]
-    return _table("Local against global illumination (truth materials; E of each local mode "
-                  "against path)", ["mode", "region", "E [bounds]", "verdict"], rows) if lvg else ""
+def _local_global_html(lvg: dict, error: str) -> str:
+    rows = [[f"<td>{_fmt(mode)}</td>", f"<td>{_fmt(name)}</td>", f"<td>{_fmt(v['pixels'])}</td>",
+             f"<td><b>{_fmt(v['verdict'])}</b></td>", f"<td>{_interval(v['missed'])}</td>",
+             f"<td>{_interval(v['error'])}</td>", f"<td>{_fmt(v['flip'])}</td>",
+             f"<td>{_fmt(v['spp'])}</td>"]
+            for mode, lg in lvg.items()
+            for name, v in [("whole image (no emitters)", lg["image"]), *lg["regions"].items()]]
+    return _table(f"Local against global illumination (truth materials; each local mode "
+                  f"against path, E weighted by {error})",
+                  ["mode", "region", "pixels", "verdict", "light missed 1 − Σlocal/Σpath "
+                   "[bounds]", "E [bounds]", "FLIP vs reference", "spp"],
+                  rows) if lvg else ""
+
+
+def _image_flip(metrics: dict):
+    """The FLIP of the image without its emitters in view."""
+    return metrics["regions"]["image"]["flip"]
+
+
+def _regions_html(regions: dict | None) -> str:
+    if not regions:
+        return ""
+    lights = "; ".join(f"{_fmt(n)}: {c}" for n, c in regions["lights"].items()) or "none"
+    return (f"<p>Pixels that see an emitter: {regions['emitters']} (lights in view: {lights}),"
+            " left out of every figure: each light is its own region, never a material's.</p>")
 
 
 def _scene_pairs_html(pairs: dict) -> str:
@@ -171,12 +197,15 @@ def _renders_html(scene: dict, memory) -> str:
                 f"<figcaption>{html.escape(mode)} / {html.escape(model_set)} (image, FLIP)"
                 f"</figcaption></figure>")
         parts.append("<div class='grid'>" + "".join(cells) + "</div>")
-    head = ("<tr><th>mode</th><th>model set</th><th>rel MSE</th><th>SMAPE</th><th>PSNR dB</th>"
-            "<th>FLIP</th><th>E vs truth [bounds]</th><th>render s</th></tr>")
+    head = ("<tr><th>mode</th><th>model set</th><th colspan=4>against the reference, "
+            "emitters left out</th><th></th><th></th></tr>"
+            "<tr><th></th><th></th><th>rel MSE</th><th>SMAPE</th><th>PSNR dB</th>"
+            "<th>FLIP</th><th>E vs truth (truth sets: vs reference) [bounds]</th><th>render s</th>"
+            "</tr>")
     rows = []
     for it in scene.get("renders", []):
-        m = it["metrics"] or {}
-        err = (it["error"] or {}).get("image")
+        m = ((it["metrics"] or {}).get("regions") or {}).get("image", {})
+        err = (it["error"] or {}).get("image") or it["reference_error"]
         rows.append(f"<tr><td>{_fmt(it['mode'])}</td><td>{_fmt(it['model_set'])}</td>"
                     + "".join(f"<td>{_fmt(m.get(k))}</td>" for k in
                               ("rel_mse", "smape", "psnr", "flip"))
@@ -201,6 +230,7 @@ def _scene_html(scene: dict, memory) -> str:
         parts.append(f"<p class='err'>failed: {html.escape(error)}</p>")
     for name, why in scene.get("skipped", {}).items():
         parts.append(f"<p>not fitted: {_fmt(name)}: {_fmt(why)}</p>")
+    parts.append(_regions_html(scene.get("regions")))
     sel = scene.get("selection") or {}
     if sel.get("materials"):
         parts.append(_selection_html(sel, "Model selection"))
@@ -213,12 +243,13 @@ def _scene_html(scene: dict, memory) -> str:
         mix = sel.get("mix")
         if mix:
             parts.append(f"<p>Selected mix against the truth: E {_interval(mix['error']['image'])};"
-                         f" FLIP against the reference {_fmt(mix['metrics']['flip'])} (truth: "
-                         f"{_fmt(mix['truth_metrics']['flip'])}).</p>")
+                         f" FLIP against the reference {_fmt(_image_flip(mix['metrics']))} "
+                         f"(truth: {_fmt(_image_flip(mix['truth_metrics']))}).</p>")
         parts.append(_pareto_plots(scene))
     if scene.get("uniform_selection"):
         parts.append(_selection_html(scene["uniform_selection"], "Selection with uniform fits"))
-    parts.append(_local_global_html(scene.get("local_vs_global", {})))
+    parts.append(_local_global_html(scene.get("local_vs_global", {}),
+                                    (sel or {}).get("error", "pixel")))
     parts.append(_scene_pairs_html(scene.get("scene_pairs", {})))
     parts.append(_renders_html(scene, memory))
     return "\n".join(parts)

@@ -15,8 +15,9 @@ Candidates are tried cheapest first (`rank`: fewest parameters, then the measure
 cost); the material takes the first good one. While a cheaper candidate is undecided, the
 comparison adds `batches` more batches for the truth and the undecided candidates, until
 each is decided or the samples per pixel reach `max_spp`. A material whose cheaper
-candidates stay undecided keeps the first good one with status `undecided`; one with no
-good candidate keeps its ground truth (`truth`).
+candidates stay undecided keeps the first good one with `Status.undecided`; one with no
+good candidate keeps its ground truth (`truth`). Each decision also records how much the
+pairing reduced the variance of the difference (`renderer.statistics.errors.pair_gain`).
 
 The candidates are rendered in **waves**: each wave renders the next candidate that every
 material's walk needs, all at once (`PairedRenders.prefetch`: units of work, in parallel on
@@ -32,51 +33,74 @@ from collections.abc import Callable, Mapping, Sequence
 import numpy as np
 
 from brdf import AbstractBRDF, get_model
+from common.message_enum import MessageEnum
 from renderer.compare.paired import GLOBAL_MODE, PairedRenders
-from renderer.statistics.errors import RelativeError, relative_error
-
-MIN_REGION_PIXELS = 4
-"""A material covering fewer pixels than this is judged on the whole image alone."""
+from renderer.compare.regions import PixelRegions
+from renderer.statistics.errors import Decision, RelativeError, pair_gain, relative_error
 
 
-@dataclasses.dataclass
+class Status(MessageEnum):
+    """Whether a material's choice is final; `message` says what it means."""
+
+    decided = "decided", "every cheaper candidate was decided bad"
+    undecided = "undecided", ("a cheaper candidate stayed undecided at the largest sample "
+                              "count (`max_spp`)")
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class ErrorSettings:
+    """How errors are measured and decided: the `tolerance` on `E`, the `confidence` of its
+    bounds, and the per-value `weights` `(H, W, 3)` (the `pixel` weighting's; None:
+    `energy`)."""
+
+    tolerance: float
+    confidence: float
+    weights: np.ndarray | None = None
+
+    def error(self, candidate, truth, mask) -> RelativeError:
+        """`E` of the batches `candidate` against `truth` over `mask`."""
+        return relative_error(candidate, truth, mask, weights=self.weights,
+                              confidence=self.confidence)
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class CandidateDecision:
     """One candidate model for one material: its `decision`, the errors it rests on
-    (`image`, and `region` or None) and the samples per pixel they took."""
+    (`image`, and `region` or None), the samples per pixel they took, and `pair_gain`: the
+    variance of two independent renders over that of the pair (`pair_gain`)."""
 
     model: str
-    decision: str
+    decision: Decision
     image: RelativeError
     region: RelativeError | None
     spp: int
+    pair_gain: float
 
     def to_dict(self) -> dict:
-        return {"model": self.model, "decision": self.decision, "spp": self.spp,
+        return {"model": self.model, "decision": self.decision.value, "spp": self.spp,
                 "image": self.image.to_dict(),
-                "region": None if self.region is None else self.region.to_dict()}
+                "region": None if self.region is None else self.region.to_dict(),
+                "pair_gain": self.pair_gain}
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class MaterialChoice:
-    """The selection for one material: the chosen `model` (or `truth`), whether the choice
-    is `decided` or `undecided` (a cheaper candidate stayed undecided), and every candidate
-    tried, cheapest first."""
+    """The selection for one material: the chosen `model` (or `truth`), its `status`, and
+    every candidate tried, cheapest first."""
 
     material: str
     model: str
-    status: str
-    candidates: list[CandidateDecision]
+    status: Status
+    candidates: tuple[CandidateDecision, ...]
 
     def to_dict(self) -> dict:
-        return {"model": self.model, "status": self.status,
+        return {"model": self.model, "status": self.status.value,
                 "candidates": [c.to_dict() for c in self.candidates]}
 
-
-def combine(decisions: Sequence[str]) -> str:
-    """`bad` if any is bad, `good` if all are good, else `undecided`."""
-    if "bad" in decisions:
-        return "bad"
-    return "good" if all(d == "good" for d in decisions) else "undecided"
+    @property
+    def label(self) -> str:
+        """The chosen model, with `?` when the choice is undecided (for one-line summaries)."""
+        return self.model + ("" if self.status is Status.decided else "?")
 
 
 def rank(models: Sequence[str], cost_ns: Mapping[str, float] | None = None) -> list[str]:
@@ -86,23 +110,28 @@ def rank(models: Sequence[str], cost_ns: Mapping[str, float] | None = None) -> l
     return sorted(models, key=lambda m: (get_model(m).num_params, cost_ns.get(m, 0.0), m))
 
 
-def _decide(candidate, truth, mask, tolerance, confidence, spp) -> tuple:
-    image = relative_error(candidate, truth, confidence=confidence)
-    region = None
-    if mask is not None and mask.sum() >= MIN_REGION_PIXELS:
-        region = relative_error(candidate, truth, mask, confidence=confidence)
-    decisions = [image.decide(tolerance)] + ([region.decide(tolerance)] if region else [])
-    return combine(decisions), image, region
+def decide(model: str, candidate, truth, region: np.ndarray | None, image: np.ndarray,
+           settings: ErrorSettings, spp: int) -> CandidateDecision:
+    """The decision on a candidate's batches against the truth's (module docstring): on the
+    `image` mask and on `region` (None: the image alone)."""
+    on_image = settings.error(candidate, truth, image)
+    on_region = None if region is None else settings.error(candidate, truth, region)
+    decisions = [on_image.decide(settings.tolerance)]
+    if on_region is not None:
+        decisions.append(on_region.decide(settings.tolerance))
+    return CandidateDecision(model=model, decision=Decision.combine(decisions), image=on_image,
+                             region=on_region, spp=spp,
+                             pair_gain=pair_gain(candidate, truth, image,
+                                                 weights=settings.weights))
 
 
 def select_materials(
     renders: PairedRenders,
     candidates: Mapping[str, Mapping[str, AbstractBRDF]],
     ranked: Sequence[str],
-    masks: Mapping[str, np.ndarray],
+    regions: PixelRegions,
+    settings: ErrorSettings,
     *,
-    tolerance: float,
-    confidence: float,
     batches: int,
     max_batches: int,
     mode: str = GLOBAL_MODE,
@@ -116,8 +145,8 @@ def select_materials(
     - `renders`: the scene's paired renders (its ground truths are the set `truth`).
     - `candidates`: per material name, the fitted model of each candidate name.
     - `ranked`: candidate names, cheapest first (`rank`).
-    - `masks`: per material name, its region `(H, W)` (absent: no pixel).
-    - `tolerance`, `confidence`: of the decisions (`renderer.statistics.errors`).
+    - `regions`: the view's pixel regions (`renderer.compare.regions`).
+    - `settings`: tolerance, confidence and weights of the errors.
     - `batches`: batches per round; `max_batches`: the most a decision may use.
     - `mode`: the mode decisions are taken in; `label`: a prefix of the set names (so that
       two selections of one comparison, e.g. of two fit weightings, keep their renders).
@@ -135,7 +164,7 @@ def select_materials(
 
         def stale(material, name, count=count):
             decided = state.get((material, name))
-            return decided is None or (decided.decision == "undecided"
+            return decided is None or (decided.decision is Decision.undecided
                                        and decided.spp < count * spp)
 
         while True:  # one wave: the next candidate of every material, rendered at once
@@ -152,17 +181,15 @@ def select_materials(
                               for set_name, models in sets.values()])
             for material, name in wave.items():
                 images = renders.batches(mode, *sets[material], count)
-                verdict, image, region = _decide(images, truth, masks.get(material),
-                                                 tolerance, confidence, count * spp)
-                state[(material, name)] = CandidateDecision(name, verdict, image, region,
-                                                            count * spp)
+                state[(material, name)] = decide(name, images, truth, regions.judged(material),
+                                                 regions.image, settings, count * spp)
         pending = any(_walk(material, models, ranked, state, stale)[1]
                       for material, models in candidates.items())
         if not pending or count + batches > max_batches:
             break
         count += batches
-    return {material: _choice(material, [state[(material, m)] for m in ranked
-                                         if (material, m) in state])
+    return {material: choice(material, [state[(material, m)] for m in ranked
+                                        if (material, m) in state])
             for material in candidates}
 
 
@@ -175,14 +202,19 @@ def _walk(material, models, ranked, state, stale) -> tuple[str | None, bool]:
         if stale(material, name):
             return name, pending
         decision = state[(material, name)].decision
-        if decision == "good":
+        if decision is Decision.good:
             return None, pending
-        pending |= decision == "undecided"
+        pending |= decision is Decision.undecided
     return None, pending
 
 
-def _choice(material: str, tried: list[CandidateDecision]) -> MaterialChoice:
-    good = next((c for c in tried if c.decision == "good"), None)
+def choice(material: str, tried: Sequence[CandidateDecision]) -> MaterialChoice:
+    """The choice from the candidates `tried` cheapest first (module docstring): the first
+    good one (else `truth`), `decided` when every one before it is bad."""
+    tried = tuple(tried)
+    good = next((c for c in tried if c.decision is Decision.good), None)
     before = tried[: tried.index(good)] if good else tried
-    status = "decided" if all(c.decision == "bad" for c in before) else "undecided"
-    return MaterialChoice(material, good.model if good else "truth", status, tried)
+    status = (Status.decided if all(c.decision is Decision.bad for c in before)
+              else Status.undecided)
+    return MaterialChoice(material=material, model=good.model if good else "truth",
+                          status=status, candidates=tried)

@@ -58,17 +58,18 @@ def geometry_key(scene: Scene) -> str:
 def scene_key(scene: Scene, base: str = "", geometry: str | None = None) -> str:
     """The content key of `scene` (module docstring): its geometry (`geometry`: its
     `geometry_key`, when known), lights, camera, textures, every material's name, model,
-    emission and inputs, and its layout's signatures."""
+    emission and inputs, its layout's signatures and its sampling `proposal`."""
     materials = [(r.name, tree_key(r.model), np.asarray(r.emission), r.source,
                   r.mitsuba, r.inputs, dict(r.opengl)) for r in scene.materials]
     layout = None if scene.layout is None else [
         (str(model_signature(g.template)), g.members) for g in scene.layout.groups]
     textures = None if scene.textures is None else (
         list(scene.textures.images), [str(n) for n in scene.textures.nodes])
+    proposal = None if scene.proposal is None else tree_key(scene.proposal)
     return content_key("scene", base, geometry or geometry_key(scene),
                        tree_key((scene.lights, scene.camera)), materials, scene.prim_names,
                        dict(scene.light_names), dict(scene.light_opengl), str(scene.info),
-                       layout, textures)
+                       layout, textures, proposal)
 
 
 def scene_input(scene: Scene, base: str = "", geometry: str | None = None) -> Shared:

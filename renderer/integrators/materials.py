@@ -48,15 +48,25 @@ from renderer.trace.surface import Surface
 from renderer.trace.traversal import select_lanes
 
 
-def _sample_once(sampler, model, wo, u):
-    """`(wi, pdf, weight)` for `u`: `wi` drawn by `sampler` (computed once), its density
-    under `sampler`, and `model`'s sampling weight, detached from the parameters (see
-    `MaterialDispatch.sample`)."""
+def _draw(sampler, wo, u):
+    """`(wi, pdf)` for `u`: `wi` drawn by `sampler` (materialised once) and its density,
+    both detached from the parameters."""
     wi = jax.lax.optimization_barrier(jax.lax.stop_gradient(sampler.sample(wo, u)[0]))
-    pdf = jax.lax.stop_gradient(sampler.pdf(wi, wo))
+    return wi, jax.lax.stop_gradient(sampler.pdf(wi, wo))
+
+
+def _sample_once(sampler, model, wo, u):
+    """`(wi, pdf, weight)` for `u`: `_draw`'s direction and density under `sampler`, and
+    `model`'s sampling weight, detached from the parameters (see
+    `MaterialDispatch.sample`)."""
+    wi, pdf = _draw(sampler, wo, u)
+    return wi, pdf, _weight(model.eval(wi, wo), wi, pdf)
+
+
+def _weight(f, wi, pdf):
+    """The sampling weight `f · cos θi / pdf` `(N, 3)` (0 where the pdf is 0)."""
     ok = pdf > 0
-    weight = model.eval(wi, wo) * (wi[..., 2] / jnp.where(ok, pdf, 1.0))[..., None]
-    return wi, pdf, jnp.where(ok[..., None], weight, 0.0)
+    return jnp.where(ok[..., None], f * (wi[..., 2] / jnp.where(ok, pdf, 1.0))[..., None], 0.0)
 
 
 def _preview_signatures() -> tuple:
@@ -102,7 +112,8 @@ class MaterialDispatch(eqx.Module):
     docstring). `textured_groups` (static) flags the groups textures can drive;
     `normal_maps` (static) whether any material has a normal input. Optionally
     `proposal`, stacked models of the same layout that BRDF sampling draws from instead
-    (`sample`)."""
+    (`sample`), with `proposal_rows`, its own `(group_of, slot_of)` when it assigns other
+    models than `models` (the scene's `proposal`; None: the rows of `models`)."""
 
     models: tuple
     group_of: Int[Array, " M"]
@@ -110,13 +121,14 @@ class MaterialDispatch(eqx.Module):
     emission: Float[Array, "M 3"]
     textures: tex.TextureSet | None = None
     proposal: tuple | None = None
+    proposal_rows: tuple | None = None
     textured_groups: tuple[bool, ...] = eqx.field(static=True, default=())
     normal_maps: bool = eqx.field(static=True, default=False)
 
     @classmethod
     def from_scene(cls, scene: Scene) -> MaterialDispatch:
         """The table of `scene`'s models in `scene.material_layout()`, with its textures
-        (no proposal)."""
+        and the scene's `proposal` (when it has one)."""
         layout = scene.material_layout()
         stacked, group_of, slot_of = layout.stack([r.model for r in scene.materials])
         emission = jnp.asarray(
@@ -124,6 +136,10 @@ class MaterialDispatch(eqx.Module):
         ).reshape(-1, 3)
         table = dict(models=stacked, group_of=jnp.asarray(group_of),
                      slot_of=jnp.asarray(slot_of), emission=emission)
+        if scene.proposal is not None:
+            proposal, p_group, p_slot = layout.stack(scene.proposal)
+            table.update(proposal=proposal,
+                         proposal_rows=(jnp.asarray(p_group), jnp.asarray(p_slot)))
         if scene.textures is None or scene.geometry.uv is None:
             return cls(**table)
         signatures = _preview_signatures()
@@ -157,16 +173,18 @@ class MaterialDispatch(eqx.Module):
         """The stacked models that BRDF sampling draws from: `proposal`, else `models`."""
         return self.models if self.proposal is None else self.proposal
 
-    def _per_group(self, point, fn, *args, tables=None):
+    def _per_group(self, point, fn, *args, tables=None, rows=None):
         """`fn(model_of_each_point, ..., *args)` with results selected by each point's
         group: one per-point model from each of `tables` (default: `models` alone), with
         its texture inputs where the group can be textured; `point` is material rows `(N,)`
-        or a shaded `Surface` (module docstring)."""
+        or a shaded `Surface` (module docstring). `rows`: the `(group_of, slot_of)` that
+        place a material in `tables` (default: those of `models`)."""
         material, inputs = (point.material, point.inputs) if isinstance(point, Surface) else (
             point, None)
         tables = tables or (self.models,)
-        group = self.group_of[material]
-        slot = self.slot_of[material]
+        group_of, slot_of = rows or (self.group_of, self.slot_of)
+        group = group_of[material]
+        slot = slot_of[material]
         out = None
         for g in range(len(self.models)):
             per_point = [jax.tree.map(lambda leaf: leaf[slot], t[g]) for t in tables]
@@ -187,7 +205,7 @@ class MaterialDispatch(eqx.Module):
         """Densities `(N,)` of `wi` given `wo` (per steradian) under the models that `sample`
         draws from (`samplers`)."""
         return self._per_group(material, lambda m, a, b: m.pdf(a, b), wi, wo,
-                               tables=(self.samplers,))
+                               tables=(self.samplers,), rows=self.proposal_rows)
 
     def sample(self, material, wo, u):
         """`(wi, pdf, weight)` drawn by each material's own sampler for `u (N, 2)`.
@@ -207,6 +225,16 @@ class MaterialDispatch(eqx.Module):
         moves with the parameters. With a `proposal` the estimate is importance sampling
         with that fixed density: unbiased for any parameters (every model's sampler covers
         its hemisphere), and with fixed random numbers a smooth function of the
-        parameters, whose derivative is exactly the detached one."""
-        return self._per_group(material, _sample_once, wo, u,
-                               tables=(self.samplers, self.models))
+        parameters, whose derivative is exactly the detached one.
+
+        **Shared proposals** (`proposal_rows`: the proposal assigns other models than the
+        table, e.g. the ground truths while a material holds a candidate): `wi` and `pdf`
+        come from the proposal's rows, then `weight = f(wi, wo) · cos θi / pdf` from the
+        table's. Two renders with one proposal and one key draw the same directions and
+        differ only in their BRDF values (`renderer.compare.paired`)."""
+        if self.proposal_rows is None:
+            return self._per_group(material, _sample_once, wo, u,
+                                   tables=(self.samplers, self.models))
+        wi, pdf = self._per_group(material, _draw, wo, u, tables=(self.proposal,),
+                                  rows=self.proposal_rows)
+        return wi, pdf, _weight(self.eval(material, wi, wo), wi, pdf)

@@ -45,7 +45,8 @@ def film_window(camera: Camera, width: int, height: int):
 
 
 def generate_rays(
-    camera: Camera, width: int, height: int, key=None, *, spp: int = 1, jitter: bool = True
+    camera: Camera, width: int, height: int, key=None, *, spp: int = 1, jitter: bool = True,
+    positions=None,
 ):
     """Primary rays for a `height × width` image, `spp` per pixel.
 
@@ -56,6 +57,9 @@ def generate_rays(
     - `key`: a `jax.random` key for the per-pixel jitter (required when `jitter`).
     - `spp`: samples per pixel.
     - `jitter`: uniform sub-pixel positions (box filter); False gives pixel centres.
+    - `positions`: the same `spp` sub-pixel positions `(spp, 2)` in `[0, 1]²` (x right, y
+      down) for every pixel, instead of `jitter` (e.g. a grid that reaches the pixel's
+      edges).
 
     Works inside `jit` with a traced `camera` and `key` (`width`, `height`, `spp`, `jitter`
     static).
@@ -65,7 +69,10 @@ def generate_rays(
     clipping interval.
     """
     half_x, half_y, off_x, off_y = film_window(camera, width, height)
-    if jitter:
+    if positions is not None:
+        positions = jnp.asarray(positions, jnp.float32)
+        u = jnp.broadcast_to(positions, (height, width, *positions.shape))
+    elif jitter:
         if key is None:
             raise ValueError("generate_rays needs a PRNG key when jitter=True")
         u = jax.random.uniform(key, (height, width, spp, 2), dtype=jnp.float32)
