@@ -196,7 +196,7 @@ def compare_command(
     batches: Annotated[int, Opt(min=3, help="independent batches per render (>= 3): the "
                                             "uncertainty of every error comes from them")] = 4,
     max_spp: Annotated[int, Opt("--max-spp", min=1, help="most samples per pixel an "
-                                                         "undecided selection may take")] = 256,
+                                                         "undecided decision may take")] = 256,
     reference_spp: Annotated[int, Opt(min=1, help="samples per pixel of Mitsuba's "
                                                   "reference")] = 1024,
     width: Annotated[int, Opt(min=1, help="image width")] = 96,
@@ -210,7 +210,7 @@ def compare_command(
     error: Annotated[str, Opt(help="weighting of the error E: pixel (RMS relative error per "
                                    "pixel) or energy (relative error of the energy)")] = "pixel",
     confidence: Annotated[float, Opt(help="one-sided confidence level of the error bounds "
-                                          "the selection decides on")] = 0.95,
+                                          "the decisions rest on")] = 0.95,
     fit_weighting: Annotated[str, Opt("--fit-weighting", help="fit to the uniform plan "
                                       "(uniform) or to the scene's own direction pairs "
                                       "(scene)")] = "uniform",

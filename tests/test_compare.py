@@ -137,6 +137,7 @@ def test_compare_command_rejects_an_unknown_mode(tmp_path):
     (["--spp", "10", "--batches", "4"], "multiple of batches"),
     (["--max-spp", "8"], "max_spp"),
     (["--fit-weighting", "everywhere"], "fit_weighting"),
+    (["--error", "median"], "pixel, energy"),
     (["--confidence", "1.5"], "confidence"),
 ])
 def test_compare_command_rejects_bad_selection_options(tmp_path, args, message):
