@@ -475,3 +475,18 @@ def test_cut_out_quad_agrees_with_mitsuba(scenes):
     scene = scenes["cutout"].scene
     assert load_scene(scene, SIZE, SIZE).warnings == ()
     assert_agrees(agreement(scene, 16, size=SIZE), "cutout")
+
+
+def test_a_cut_out_material_covers_only_the_pixels_it_keeps(scenes):
+    """The comparison's regions (`renderer.compare.regions`) of the cut-out quad are those
+    of the half quad it leaves: the cut-away half is the wall's."""
+    from renderer import trace
+    from renderer.compare.regions import pixel_regions
+
+    cut, half = (pixel_regions(s.scene, trace.build(s.scene.geometry), SIZE, SIZE)
+                 for s in (scenes["cutout"], scenes["half"]))
+    np.testing.assert_array_equal(cut.materials["/World/Looks/Leaf"],
+                                  half.materials["/World/Looks/Half"])
+    np.testing.assert_array_equal(cut.materials["/World/Looks/Back"],
+                                  half.materials["/World/Looks/Back"])
+    assert cut.materials["/World/Looks/Back"].sum() > SIZE  # seen through the hole

@@ -87,6 +87,21 @@ def test_the_light_in_view_is_its_own_region(box):
     assert covered.max() == 1  # every pixel in one region at most
 
 
+def test_a_visible_dome_is_its_own_region():
+    """Under every light type: the sky seen past the objects is the dome's region, the
+    light shapes in view are theirs, and no pixel is in two regions."""
+    scene = load_stage(ROOT / "scenes" / "light-types.usda").scene
+    regions = pixel_regions(scene, trace.build(scene.geometry), SIZE, SIZE)
+    dome = scene.light_names["dome"][0]
+    assert regions.lights[dome].sum() > 0
+    covered = sum(m.astype(int) for m in [*regions.materials.values(),
+                                          *regions.lights.values()])
+    assert covered.max() == 1
+    assert regions.emitters == sum(int(m.sum()) for m in regions.lights.values())
+    assert not np.any(regions.image & (covered - sum(
+        m.astype(int) for m in regions.materials.values()) > 0))
+
+
 def test_a_surface_lit_only_by_interreflection_scores_one_in_direct(box):
     """Under `direct` the ceiling is black: E = 1 and all of its light is missed, however
     bright the light next to it; the white walls and floor miss a bounded share too."""
