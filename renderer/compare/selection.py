@@ -67,7 +67,8 @@ class ErrorSettings:
 class CandidateDecision:
     """One candidate model for one material: its `decision`, the errors it rests on
     (`image`, and `region` or None), the samples per pixel they took, and `pair_gain`: the
-    variance of two independent renders over that of the pair (`pair_gain`)."""
+    variance of two independent renders over that of the pair (`pair_gain`), on the region
+    (on the image when the material has none)."""
 
     model: str
     decision: Decision
@@ -121,7 +122,8 @@ def decide(model: str, candidate, truth, region: np.ndarray | None, image: np.nd
         decisions.append(on_region.decide(settings.tolerance))
     return CandidateDecision(model=model, decision=Decision.combine(decisions), image=on_image,
                              region=on_region, spp=spp,
-                             pair_gain=pair_gain(candidate, truth, image,
+                             pair_gain=pair_gain(candidate, truth,
+                                                 image if region is None else region,
                                                  weights=settings.weights))
 
 
