@@ -21,7 +21,8 @@ Prints one JSON object: `agreement` (fraction of materials), `undecided` (materi
 short run left undecided), `time_s`, `time_16x_s`, `ratio` (the long run's time over the
 short one's), `pair_gain` and the per-material table.
 
-`python benchmarks/bench_select.py [--quick]` (`--quick`: one scene, smaller images).
+`python benchmarks/bench_select.py [--quick] [--scene NAME ...]` (`--quick`: one scene,
+smaller images; `--scene`: these of `SCENES` only, at the full size).
 """
 
 from __future__ import annotations
@@ -69,8 +70,10 @@ def _agree(short: tuple, long: tuple) -> bool:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--quick", action="store_true", help="one scene, 32 x 32 pixels")
+    parser.add_argument("--scene", action="append", choices=SCENES,
+                        help="run only this scene (repeatable; default: all)")
     args = parser.parse_args()
-    scenes, options = SCENES, OPTIONS
+    scenes, options = tuple(args.scene or SCENES), OPTIONS
     if args.quick:
         scenes = SCENES[1:2]
         options = dataclasses.replace(options, width=32, height=32)
