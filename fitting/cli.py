@@ -174,6 +174,12 @@ def measure(
     source = _source(bsdf, model, params)
     from . import gonio, summary
 
+    try:  # the size first: the image names below are as many as the lights
+        with memory.limited(max_memory):
+            gonio.check_measurement(mode=mode, plan=plan, count=count, steps=steps_deg,
+                                    cells=grid, spp=spp, lights=lights, resolution=resolution)
+    except _ERRORS as exc:
+        _fail(exc)
     images = gonio.image_paths(output, lights) if mode == "image" else []
     _check_outputs({"--output": output, **{f"--output (image of light {k})": p
                                            for k, p in enumerate(images)}},

@@ -175,6 +175,21 @@ def measure(
     """Measure `source` in `mode` `"eval"` (with `plan`, see `fitting.plans.make`) or
     `"image"` (with `spp`, `lights`, `resolution`); the other mode's arguments are ignored.
     Work that cannot fit in memory is refused first (`measurement_bytes`)."""
+    check_measurement(mode=mode, plan=plan, count=count, steps=steps, cells=cells, spp=spp,
+                      lights=lights, resolution=resolution)
+    source = load_source(source)
+    if mode == "image":
+        return measure_image(source, lights, resolution, spp, seed, progress=progress)
+    the_plan = plans.make(plan, count=count, seed=seed, steps=steps, cells=cells, bsdf=source.bsdf)
+    return Measurement(measure_eval(source, the_plan))
+
+
+def check_measurement(*, mode: str, plan: str, count: int, steps, cells, spp: int,
+                      lights: int, resolution: int) -> None:
+    """Refuse, before anything is allocated or named, a measurement whose arguments are
+    invalid (`ValueError`), whose memory estimate (`measurement_bytes`) exceeds the limit
+    (`common.memory.MemoryLimitError`), or whose image-mode render is too large
+    (`check_render_samples`)."""
     if mode not in MODES:
         raise ValueError(f"mode: unknown mode {mode!r}; known modes: {', '.join(MODES)}")
     nbytes, what = measurement_bytes(mode=mode, plan=plan, count=count, steps=steps,
@@ -183,11 +198,6 @@ def measure(
     memory.check(nbytes, what)
     if mode == "image":
         check_render_samples(resolution, spp)
-    source = load_source(source)
-    if mode == "image":
-        return measure_image(source, lights, resolution, spp, seed, progress=progress)
-    the_plan = plans.make(plan, count=count, seed=seed, steps=steps, cells=cells, bsdf=source.bsdf)
-    return Measurement(measure_eval(source, the_plan))
 
 
 def _positive(name: str, value) -> int:
