@@ -35,7 +35,10 @@ def is_terminal(stream) -> bool:
 
 class StageLines:
     """The piped form of a bar (module docstring): the same methods as the `tqdm` calls the
-    project makes (`update`, `set_postfix`, `set_postfix_str`, `close`), and `step`."""
+    project makes (`update`, `set_postfix`, `set_postfix_str`, `close`), and `step`;
+    `live` is False: nothing is redrawn while the stage runs."""
+
+    live = False
 
     def __init__(self, stream, desc: str, total: int | None, unit: str, enabled: bool = True):
         self.stream, self.desc, self.total, self.unit = stream, desc, total, unit
@@ -83,7 +86,10 @@ class StageLines:
 
 
 class _TerminalBar(tqdm):
-    """A `tqdm` bar with `step(label)`: the label as its postfix, and one more done."""
+    """A `tqdm` bar with `step(label)`: the label as its postfix, and one more done; `live`:
+    it is redrawn while the stage runs."""
+
+    live = True
 
     def step(self, label: str) -> None:
         self.set_postfix_str(label[-60:], refresh=False)

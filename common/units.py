@@ -225,7 +225,7 @@ class _ClusterRun:
             state[self._submit(unit, 1, ())] = (unit, 1, ())
         stop = threading.Event()
         watcher = threading.Thread(target=self._watch, args=(state, stop), daemon=True)
-        if not self.bar.disable:  # the bar alone needs the scheduler's view
+        if self.bar.live:  # only a redrawn bar shows the scheduler's view as it changes
             watcher.start()
         found: dict[str, Outcome] = {}
         try:

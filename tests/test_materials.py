@@ -529,16 +529,6 @@ def Scope "Looks"
     return write(directory, text, "round_trip.usda")
 
 
-def interior(mask):
-    """`mask` without its boundary pixels (partly covered pixels differ by jitter)."""
-    out = mask.copy()
-    out[1:] &= mask[:-1]
-    out[:-1] &= mask[1:]
-    out[:, 1:] &= mask[:, :-1]
-    out[:, :-1] &= mask[:, 1:]
-    return out
-
-
 def test_fitted_layer_round_trip_through_each_output(fitted_layer):
     """Read back through `brdf` (exact, to float32), the universal UsdPreviewSurface and the
     MaterialX OpenPBR output; one render in the project's renderer holds the exact fit on the
@@ -546,7 +536,7 @@ def test_fitted_layer_round_trip_through_each_output(fitted_layer):
     import dataclasses
 
     from renderer import trace
-    from renderer.compare.pipeline import material_ids
+    from renderer.compare.regions import pixel_regions
     from renderer.rendering import RenderOptions, render
 
     path, fits = fitted_layer
@@ -576,11 +566,10 @@ def test_fitted_layer_round_trip_through_each_output(fitted_layer):
     size = 32
     image = render(scene, RenderOptions(mode="direct", width=size, height=size, spp=16,
                                         progress=False)).image
-    ids = material_ids(scene, trace.build(scene.geometry.vertices), size, size)
-    names = [r.name for r in scene.materials]
+    covered = pixel_regions(scene, trace.build(scene.geometry), size, size).materials
     for name, via in ROUND_TRIP_ROWS:
-        left = interior(ids == names.index(f"/Looks/{name}_{via}_L"))
-        right = interior(ids == names.index(f"/Looks/{name}_{via}_R"))
+        left = covered[f"/Looks/{name}_{via}_L"]  # whole pixels only: no jitter at the edges
+        right = covered[f"/Looks/{name}_{via}_R"]
         assert left.sum() >= 10 and (left == right[:, ::-1]).all()
         a, b = image[left].mean(axis=0), image[right].mean(axis=0)
         difference = np.abs(b - a) / a
