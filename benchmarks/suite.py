@@ -3,7 +3,8 @@
 `./run.sh bench [--quick] [--only NAME ...]` calls this module. Each entry of `SUITE` runs as
 its own process (`python benchmarks/<script> [args] [--quick]`: a fresh interpreter, so one
 benchmark's compiled kernels and threads do not carry into the next), one after the other so
-that no two compete for the CPUs. Its standard output must be one JSON object
+that no two compete for the CPUs, each once the load that the one before left has settled
+(`settle`, up to `--settle` seconds). Its standard output must be one JSON object
 (`conditions.Conditions.emit`); its standard error goes to the terminal.
 
 A benchmark that fails (non-zero exit, no JSON, past `--timeout`) is recorded with its exit
@@ -12,7 +13,8 @@ failed. The results file is rewritten after each benchmark, atomically
 (`common.atomic.atomic_path`), so that an interrupted suite keeps the benchmarks it
 finished: `{"commit", "dirty", "quick", "started_utc", "finished_utc" (null until the last
 benchmark is done), "load_average_before", "load_average_after", "benchmarks": {name:
-{"script", "argv", "ok", "seconds", "result" | "error"}}}`. With `--only`, the named
+{"script", "argv", "ok", "seconds", "settled_s", "result" | "error"}}}` (`settled_s`: the
+seconds waited for the load to settle before it, `settle`). With `--only`, the named
 benchmarks replace theirs in the file of the same commit and the others are kept (with the
 suite's first start and load), so that a suite can be run one benchmark at a time.
 
@@ -104,13 +106,27 @@ def run_entry(entry: Entry, quick: bool, timeout_s: float) -> dict:
     return record
 
 
+def settle(max_wait_s: float, *, load=load_average, sleep=time.sleep,
+           clock=time.monotonic, poll_s: float = 5.0) -> float:
+    """Wait until the 1-minute load average is at most 1, or `max_wait_s` have passed; the
+    seconds waited. The benchmark before keeps both CPUs busy, and its load decays with the
+    average's one-minute time constant (from 2 to 1 in about 42 s): without the wait every
+    benchmark after the first would start on a machine its own suite loaded."""
+    start = clock()
+    while load()[0] > 1.0 and clock() - start < max_wait_s:
+        sleep(poll_s)
+    return round(clock() - start, 1)
+
+
 def results_path(commit: str | None) -> Path:
     return RESULTS / f"{(commit or 'uncommitted')[:12]}.json"
 
 
 
-def run_suite(entries, quick: bool, timeout_s: float, merge: bool) -> tuple[Path, dict]:
-    """Run `entries` in order and write the results file (module docstring)."""
+def run_suite(entries, quick: bool, timeout_s: float, merge: bool,
+              settle_s: float = 0.0) -> tuple[Path, dict]:
+    """Run `entries` in order, each after up to `settle_s` seconds for the load to settle
+    (`settle`), and write the results file (module docstring)."""
     git = git_commit()
     path = results_path(git["commit"])
     previous = json.loads(path.read_text()) if merge and path.is_file() else {}
@@ -123,7 +139,9 @@ def run_suite(entries, quick: bool, timeout_s: float, merge: bool) -> tuple[Path
                          f"run --only with the same --quick setting, or without --only")
     data["finished_utc"] = None
     for entry in entries:
+        waited = settle(settle_s)
         data["benchmarks"][entry.name] = run_entry(entry, quick, timeout_s)
+        data["benchmarks"][entry.name]["settled_s"] = waited
         status = "ok" if data["benchmarks"][entry.name]["ok"] else "FAILED"
         print(f"[bench] {entry.name}: {status} in {data['benchmarks'][entry.name]['seconds']} s",
               file=sys.stderr, flush=True)
@@ -151,9 +169,13 @@ def main(argv: list[str] | None = None) -> int:
                         help="run these only, replacing theirs in this commit's file")
     parser.add_argument("--timeout", type=float, default=3600.0,
                         help="seconds allowed per benchmark")
+    parser.add_argument("--settle", type=float, default=60.0,
+                        help="most seconds to wait before each benchmark for the 1-minute "
+                             "load average to fall to 1")
     args = parser.parse_args(argv)
     entries = [e for e in SUITE if args.only is None or e.name in args.only]
-    path, data = run_suite(entries, args.quick, args.timeout, merge=args.only is not None)
+    path, data = run_suite(entries, args.quick, args.timeout, merge=args.only is not None,
+                           settle_s=args.settle)
     failed = [name for name, r in data["benchmarks"].items() if not r["ok"]]
     print(f"[bench] wrote {path}" + (f"; failed: {', '.join(failed)}" if failed else ""),
           file=sys.stderr)

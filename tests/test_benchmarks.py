@@ -105,6 +105,24 @@ def test_suite_runs_every_entry_goes_on_after_a_failure_and_writes_one_file(tmp_
         suite.run_suite(entries[1:2], quick=False, timeout_s=60, merge=True)
 
 
+def test_settle_waits_for_the_load_to_fall_and_no_longer_than_allowed():
+    """The suite's wait before a benchmark: until the 1-minute load is at most 1, polling,
+    and never past its limit."""
+    clock = [0.0]
+
+    def sleep(s):
+        clock[0] += s
+
+    def falling():  # 2.0 at the start, 1 after 40 s
+        return [2.0 - clock[0] / 40, 0.0, 0.0]
+
+    assert suite.settle(90, load=falling, sleep=sleep, clock=lambda: clock[0]) == 40.0
+    clock[0] = 0.0
+    assert suite.settle(90, load=lambda: [3.0], sleep=sleep, clock=lambda: clock[0]) == 90.0
+    clock[0] = 0.0
+    assert suite.settle(90, load=lambda: [0.2], sleep=sleep, clock=lambda: clock[0]) == 0.0
+
+
 def _results(tmp_path, name, started, benchmarks, quick=True):
     data = {"commit": name * 12, "dirty": False, "quick": quick, "started_utc": started,
             "finished_utc": started, "load_average_before": [0.5, 0.5, 0.5],
