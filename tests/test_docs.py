@@ -18,7 +18,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 TOOLCHAIN = ("mkdocs", "material", "mkdocstrings", "mkdocstrings_handlers.python")
-TIME_LIMIT_S = 60  # the build takes ~10 s; past this the subprocess is killed and the test fails
+TIME_LIMIT_S = 900  # a hang guard only: the build takes 15 s idle and passed 60 s at load 7
 
 
 def _missing() -> list[str]:
