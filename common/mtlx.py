@@ -117,23 +117,43 @@ def node_inputs(node: mx.Node) -> dict:
     return out
 
 
+CHANNELS = {"float": 1, "integer": 1, "boolean": 1, "vector2": 2, "color3": 3, "vector3": 3,
+            "color4": 4, "vector4": 4, "matrix33": 9, "matrix44": 16}
+"""How many numbers a value of each MaterialX numeric type holds."""
+_SEPARATORS = re.compile(r"[\s,;]+")
+
+
 def parse_value(mx_type: str, text: str):
     """A MaterialX value string as Python: numbers, booleans, strings, or tuples of floats
-    for vector, colour and matrix types; `ValueError` saying what the text is not
-    (`'red' is not a float`)."""
+    for vector, colour and matrix types (`floatarray`, `integerarray`: tuples of any length).
+
+    Numbers may be separated by commas (MaterialX's own `"0.5, 0.5"`), spaces (documents
+    written by hand or by older tools: `"0.5 0.5"`) or semicolons, in any mix. Raises
+    `ValueError` saying what the text is not (`'red' is not a float value`, or a count that
+    does not fit the type: `'1, 2, 3' is not a vector2 value (3 numbers, 2 expected)`)."""
     if mx_type in ("string", "filename"):
         return text
+    article = "an" if mx_type[0] in "aeiou" else "a"
     if mx_type == "boolean":
-        return text.strip().lower() == "true"
+        word = text.strip().lower()
+        if word not in ("true", "false", "1", "0"):
+            raise ValueError(f"{text!r} is not a boolean value (true or false)")
+        return word in ("true", "1")
+    words = [w for w in _SEPARATORS.split(text.strip()) if w]
     try:
-        if mx_type == "float":
-            return float(text)
-        if mx_type == "integer":
-            return int(text)
-        values = tuple(float(v) for v in text.replace(";", ",").split(","))
+        if mx_type == "integer" and len(words) == 1:
+            return int(words[0])
+        if mx_type == "integerarray":
+            return tuple(int(w) for w in words)
+        values = tuple(float(w) for w in words)
     except ValueError:
-        raise ValueError(f"{text!r} is not a{'n' if mx_type[0] in 'aeiou' else ''} "
-                         f"{mx_type} value") from None
+        raise ValueError(f"{text!r} is not {article} {mx_type} value") from None
+    expected = CHANNELS.get(mx_type)
+    if expected is not None and len(values) != expected:
+        raise ValueError(f"{text!r} is not {article} {mx_type} value ({len(values)} numbers, "
+                         f"{expected} expected)")
+    if mx_type == "float":
+        return values[0]
     if mx_type == "matrix33":
         return tuple(values[i:i + 3] for i in range(0, 9, 3))
     if mx_type == "matrix44":
@@ -250,7 +270,12 @@ class _Author:
 
     def _set(self, usd_input, inp, sdf_type) -> None:
         """Set `usd_input` to the value of the MaterialX input `inp`, or leave it unset and
-        record the problem when the value does not parse."""
+        record the problem when the value does not parse. The input's colour space
+        (its own `colorspace` or the nearest enclosing element's) becomes the attribute's
+        `colorSpace` metadata, as `usdMtlx` writes it."""
+        space = inp.getActiveColorSpace()
+        if space:
+            usd_input.GetAttr().SetColorSpace(space)
         try:
             usd_input.Set(self._value(inp, sdf_type))
         except ValueError as exc:

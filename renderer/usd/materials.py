@@ -61,11 +61,12 @@ from pxr import Gf, Sdf, Usd, UsdGeom, UsdShade
 
 import brdf
 from brdf import Lambertian
-from brdf.surfaces import SHADING_MODELS
+from brdf.surfaces import SHADING_MODELS, preview
 from common.colour import as_rgb
 from fitting.usd_export import input_to_param, param_to_input
 from renderer.scene import MaterialRecord
 from renderer.textures import NUM_SLOTS, SLOTS, TEXTURABLE, MaterialTextures
+from renderer.usd import mtlx_graphs, mtlx_textures
 from renderer.usd.opengl import material_overrides
 from renderer.usd.textures import OUTPUT_CHANNELS, TextureReader
 from renderer.usd.util import WarningLog
@@ -106,6 +107,7 @@ class MaterialCollector:
                  contexts: tuple[str, ...] = RENDER_CONTEXTS):
         self.time, self.log, self.contexts = time, log, tuple(contexts)
         self.textures = TextureReader(time, log)
+        self.graphs = mtlx_graphs.GraphEvaluator(time)
         self.records: list[MaterialRecord] = []
         self._by_material: dict[str, int | None] = {}
         self._by_color: dict[tuple, int] = {}  # (source, r, g, b) -> row
@@ -254,10 +256,11 @@ class MaterialCollector:
                     and self.textures.is_texture(source) and output in OUTPUT_CHANNELS):
                 node = self.textures.node(source)
                 channels = OUTPUT_CHANNELS[output]
-                textured[name] = (node, channels)
+                textured[name] = [(node, channels[min(k, len(channels) - 1)])
+                                  for k in range(SLOTS[name][1])]
                 if name in ("normal", "opacity"):  # the renderers apply them per point
                     return default
-                return self._texture_mean(node, channels, np.size(default))
+                return self._texture_mean(textured[name], np.size(default))
             self.log.add(
                 f"textures and shader networks are ignored (input {name!r} uses its default)",
                 shader.GetPath(),
@@ -266,22 +269,30 @@ class MaterialCollector:
         value = attr.Get(self.time)
         return default if value is None else python_value(value)
 
-    def _texture_mean(self, node, channels, size):
-        """The mean of a texture node's channels (after `scale` and `bias`; the fallback
-        where it has no image), as `size` values (a channel repeated for a colour)."""
-        n = self.textures.nodes[node]
-        if n.image >= 0:
-            mean = self.textures.images[n.image].reshape(-1, 4).mean(axis=0) * n.scale + n.bias
-        else:
-            mean = n.fallback
-        values = np.asarray(mean, np.float64)[list(channels)]
-        return float(values[0]) if size == 1 else np.resize(values, size)
+    def _texture_mean(self, lookups, size):
+        """The mean of texture lookups `[(node, channel) or None, ...]` (after `scale` and
+        `bias`; the fallback where a node has no image; None, a constant channel, counts 0),
+        as `size` values (one lookup repeated for a colour)."""
+        means = []
+        for lookup in lookups:
+            if lookup is None:
+                means.append(0.0)
+                continue
+            n = self.textures.nodes[lookup[0]]
+            if n.image >= 0:
+                mean = self.textures.images[n.image].reshape(-1, 4).mean(axis=0) * n.scale + n.bias
+            else:
+                mean = n.fallback
+            means.append(float(mean[lookup[1]]))
+        return means[0] if size == 1 else np.resize(np.asarray(means, np.float64), size)
 
     def _surface(self, shader, node: str):
         """`(model, emission, textures)` of a shading-model shader (`brdf.surfaces`), its
         notes warned; `textures` (`MaterialTextures` or None) for a textured
-        UsdPreviewSurface."""
+        UsdPreviewSurface or MaterialX surface (`renderer.usd.mtlx_textures`)."""
         module = SHADING_MODELS[node]
+        if (shader.GetIdAttr().Get() or "").startswith("ND_"):
+            return self._materialx_surface(shader, node, module)
         textured: dict | None = {} if node == "UsdPreviewSurface" else None
         values = {name: self._input_value(shader, name, default, textured)
                   for name, default in module.DEFAULTS.items()}
@@ -291,18 +302,89 @@ class MaterialCollector:
         bound = self._bound_textures(shader, surface.model, values, textured) if textured else None
         return surface.model, surface.emission, bound
 
+    def _materialx_surface(self, shader, node: str, module):
+        """`_surface` of a MaterialX surface shader: its node graphs reduced
+        (`renderer.usd.mtlx_graphs`); with an image among them, the material renders with
+        its textures through the UsdPreviewSurface slots (`renderer.usd.mtlx_textures`)."""
+        graphs = mtlx_textures.graph_values(shader, self.graphs, self.log)
+        values = {}
+        for name, default in module.DEFAULTS.items():
+            value = graphs.get(name)
+            if value is None:
+                values[name] = self._input_value(shader, name, default)
+            elif value.constant:
+                numbers = value.numbers()
+                values[name] = float(numbers[0]) if np.size(default) == 1 else numbers
+            else:
+                values[name] = default
+        surface = module.to_brdf(values)
+        preview_values, lookups = ({}, {}) if all(v.constant for v in graphs.values()) else (
+            self._materialx_slots(shader, node, graphs, values))
+        if not lookups:
+            for note in surface.notes:
+                self.log.add(note, shader.GetPath())
+            return surface.model, surface.emission, None
+        textured = preview.to_brdf(preview_values, all_lobes=True)
+        for note in textured.notes:
+            self.log.add(note, shader.GetPath())
+        if node != "UsdPreviewSurface":
+            self.log.add(f"textured {node} renders with UsdPreviewSurface's lobes at each point "
+                         "(its coat, sheen and specular tint are not represented)",
+                         shader.GetPath())
+        bound = self._bound_textures(shader, textured.model, preview_values, lookups)
+        return textured.model, surface.emission, bound
+
+    def _materialx_slots(self, shader, node, graphs, values):
+        """`(preview values, {slot: [(node, channel) or None, ...]})` of a MaterialX
+        surface with textured graphs (`None`: a constant channel); a slot that does not
+        reduce is warned and keeps UsdPreviewSurface's default."""
+        try:
+            slots = mtlx_textures.slot_values(node, graphs, values)
+        except mtlx_graphs.Unsupported as exc:
+            self.log.add(f"MaterialX textures: {exc}; the material renders without them",
+                         shader.GetPath())
+            return {}, {}
+        preview_values, lookups = dict(preview.DEFAULTS), {}
+        for slot, value in slots.items():
+            count = SLOTS[slot][1]
+            channels = mtlx_graphs.resized(value, count).channels
+            constant = np.array([c.bias if c.constant else 0.0 for c in channels])
+            if value.constant or (slot == "normal" and not value.tangent_normal):
+                if not value.constant:
+                    self.log.add("MaterialX normal not from a normalmap node; ignored",
+                                 shader.GetPath())
+                elif slot != "normal":
+                    preview_values[slot] = float(constant[0]) if count == 1 else constant
+                continue
+            try:
+                reads = [None if c.constant else mtlx_textures.channel_lookup(c)
+                         for c in channels]
+            except mtlx_graphs.Unsupported as exc:
+                self.log.add(f"MaterialX input of {slot}: {exc}; its default is used",
+                             shader.GetPath())
+                continue
+            placed = iter(self.textures.lookups([r for r in reads if r is not None],
+                                                shader.GetPath()))
+            lookups[slot] = [None if r is None else next(placed) for r in reads]
+            if slot not in ("normal", "opacity"):  # the renderers apply those per point
+                preview_values[slot] = self._texture_mean(lookups[slot], count) + (
+                    constant if count > 1 else float(constant[0]))
+        return preview_values, lookups
+
     def _bound_textures(self, shader, model, values, textured) -> MaterialTextures:
-        """The `MaterialTextures` of a UsdPreviewSurface whose inputs `textured` names."""
-        nodes = list(dict.fromkeys(node for node, _ in textured.values()))
+        """The `MaterialTextures` of a material whose inputs `textured` names
+        (`{slot: [(node, channel) or None, ...]}`, None: that channel's constant in
+        `values`)."""
+        nodes = list(dict.fromkeys(lookup[0] for reads in textured.values()
+                                   for lookup in reads if lookup is not None))
         constant = np.zeros(NUM_SLOTS, np.float32)
         sources = {}
         for name, (first, count) in SLOTS.items():
             constant[first: first + count] = np.resize(
                 np.asarray(values[name], np.float64).reshape(-1), count)
-            if name in textured:
-                node, channels = textured[name]
-                for k in range(count):
-                    sources[first + k] = (nodes.index(node), channels[min(k, len(channels) - 1)])
+            for k, lookup in enumerate(textured.get(name, ())):
+                if lookup is not None:
+                    sources[first + k] = (nodes.index(lookup[0]), lookup[1])
         primvars = list(dict.fromkeys(self.textures.nodes[n].primvar for n in nodes
                                       if self.textures.nodes[n].primvar is not None))
         if len(primvars) > 1:

@@ -72,7 +72,8 @@ class TextureReader:
         self.nodes: list[TextureNode] = []
         self.uv_fallback: dict[int, np.ndarray] = {}
         self._image_of: dict[tuple, int] = {}
-        self._node_of: dict[str, int] = {}
+        self._node_of: dict = {}
+        self._derived: dict[tuple, int] = {}
 
     def result(self) -> SceneTextures | None:
         return SceneTextures(tuple(self.images), tuple(self.nodes)) if self.nodes else None
@@ -121,7 +122,11 @@ class TextureReader:
         if not isinstance(asset, Sdf.AssetPath) or not asset.path:
             self.log.add("UsdUVTexture without a file; its fallback is used", shader.GetPath())
             return -1, (None, None)
-        file = asset.resolvedPath or asset.path
+        return self._image_file(asset.resolvedPath or asset.path, space, shader.GetPath())
+
+    def _image_file(self, file: str, space: str, where):
+        """`(image index or -1, the file's wrap modes)` of `file` decoded in colour space
+        `space`; read once per (file, space), unreadable files warned at `where`."""
         key = (file, space)
         if key not in self._image_of:
             try:
@@ -129,15 +134,14 @@ class TextureReader:
                     raise TextureFileError(f"{file}: UDIM textures are not supported")
                 if space not in ("auto", "raw", "sRGB"):
                     self.log.add(f"sourceColorSpace {space!r} is not one of auto, raw, sRGB; "
-                                 "auto used", shader.GetPath())
+                                 "auto used", where)
                     space = "auto"
                 held = HELD_COPIES * sum(float(im.nbytes) for im in self.images)
                 decoded = _decoded(file, space, held)
                 self._image_of[key] = (len(self.images), decoded.wrap)
                 self.images.append(decoded.texels)
             except TextureFileError as exc:
-                self.log.add(f"texture cannot be read ({exc}); its fallback is used",
-                             shader.GetPath())
+                self.log.add(f"texture cannot be read ({exc}); its fallback is used", where)
                 self._image_of[key] = (-1, (None, None))
         return self._image_of[key]
 
@@ -185,3 +189,63 @@ class TextureReader:
             return transform, "st", np.zeros(2)
         self.log.add("st chain of UsdTransform2d too long; 'st' used", shader.GetPath())
         return np.eye(3), "st", np.zeros(2)
+
+    def lookups(self, channels, where) -> list[tuple[int, int]]:
+        """Texture nodes reading the MaterialX lookups `channels` (`(TexKey, weights (4,),
+        bias)` each: `bias + Σ weights · the lookup's channels`, `renderer.usd.mtlx_graphs`),
+        as one `(node, channel)` per entry. Entries of one lookup share a node where their
+        channels differ; a weighted sum of several channels reads a derived image of that
+        sum (baked once per image and weights). Nodes of equal content are shared."""
+        built: list[dict] = []
+        placed = []
+        for key, weights, bias in channels:
+            image, wrap = self._image_file(key.file, key.space, where)
+            used = [k for k, w in enumerate(weights) if w != 0.0]
+            default = np.asarray(key.default)
+            if len(used) == 1:
+                c, w = used[0], weights[used[0]]
+                fallback = w * default[c] + bias
+            else:
+                image = self._derived_image(image, weights)
+                c, w = 0, 1.0
+                fallback = float(np.dot(weights, default)) + bias
+            for index, node in enumerate(built):
+                if node["image"] == image and node["key"] == key and (
+                        c not in node["set"] or node["set"][c] == (w, bias, fallback)):
+                    node["set"][c] = (w, bias, fallback)
+                    placed.append((index, c))
+                    break
+            else:
+                built.append({"image": image, "key": key, "set": {c: (w, bias, fallback)}})
+                placed.append((len(built) - 1, c))
+        indices = [self._lookup_node(node) for node in built]
+        return [(indices[i], c) for i, c in placed]
+
+    def _derived_image(self, image: int, weights) -> int:
+        """The index of an image whose first channel is `Σ weights · image`'s channels."""
+        if image < 0:
+            return -1
+        key = (image, tuple(weights))
+        if key not in self._derived:
+            texels = self.images[image]
+            derived = np.zeros_like(texels)
+            derived[..., 0] = texels @ np.asarray(weights, texels.dtype)
+            self._derived[key] = len(self.images)
+            self.images.append(derived)
+        return self._derived[key]
+
+    def _lookup_node(self, node: dict) -> int:
+        key = node["key"]
+        scale, bias, fallback = np.ones(4), np.zeros(4), np.zeros(4)
+        for c, (w, b, f) in node["set"].items():
+            scale[c], bias[c], fallback[c] = w, b, f
+        content = (node["image"], key.wrap, key.uv, key.primvar, tuple(scale), tuple(bias),
+                   tuple(fallback))
+        if content not in self._node_of:
+            self._node_of[content] = len(self.nodes)
+            self.uv_fallback[len(self.nodes)] = np.zeros(2)
+            self.nodes.append(TextureNode(
+                f"{key.file} ({key.primvar})", node["image"], key.wrap,
+                scale.astype(np.float32), bias.astype(np.float32),
+                fallback.astype(np.float32), np.asarray(key.uv, np.float32), key.primvar))
+        return self._node_of[content]
