@@ -319,7 +319,12 @@ class _Author:
             if ng is not None:
                 usd_graph = self.graph(ng, parent)
                 name = output or (ng.getOutputs()[0].getName() if ng.getOutputs() else "out")
-                usd_input.ConnectToSource(usd_graph.GetOutput(name))
+                if usd_graph.GetOutput(name):
+                    usd_input.ConnectToSource(usd_graph.GetOutput(name))
+                else:
+                    self.problems.append(f"input {inp.getNamePath()}: node graph "
+                                         f"{ng.getName()} has no output {name!r}; left "
+                                         "unconnected (its default applies)")
         elif inp.getInterfaceName() and graph is not None:
             usd_input.ConnectToSource(graph.GetInput(inp.getInterfaceName()))
         elif inp.getValueString():

@@ -106,6 +106,7 @@ def _translation(path: str, referrer: str, log: WarningLog) -> Sdf.Layer | None:
                 f"({message.splitlines()[0]}); read as it is", path)
     problems: list[str] = []
     layer = mtlx.document_layer(doc, problems=problems)
+    problems = list(dict.fromkeys(problems))  # an input met by both passes is one problem
     _TRANSLATED[path] = (mtime, layer, tuple(problems))
     _ORIGIN[layer.identifier] = path
     _report(path, problems, log)
