@@ -8,6 +8,9 @@ work starts.
 - `memory_limit`: the callback of `--max-memory` (`512M`, `2G`, `4e9`), to bytes.
 - `usage_error(exc, option)`: a `typer.BadParameter` for an error found after parsing that is
   still the command line's fault (an output path that would overwrite an input).
+- `MtlxSurface`: the `--mtlx-surface` option of the commands that write fitted USD layers
+  (`both`, `open_pbr_surface` or `standard_surface`: which MaterialX surfaces they carry),
+  parsed to a tuple of surface names by `mtlx_surfaces`.
 - `Workers`, `Cluster`, `ClusterTimeout`: the `--workers N`, `--cluster ADDRESS` and
   `--cluster-timeout SECONDS` options of the commands whose units of work may run on a Dask
   cluster (`common.cluster`); `check_cluster`, which refuses both at once, more workers than
@@ -104,3 +107,27 @@ def memory_limit(value: str | None) -> int | None:
 def usage_error(exc: Exception, option: str) -> typer.BadParameter:
     """`exc` as a usage error of `option` (typer prints it and exits with status 2)."""
     return typer.BadParameter(str(exc), param_hint=option)
+
+
+MTLX_SURFACE_CHOICES = {"both": ("open_pbr_surface", "standard_surface"),
+                        "open_pbr_surface": ("open_pbr_surface",),
+                        "standard_surface": ("standard_surface",)}
+"""`--mtlx-surface` value -> the MaterialX surfaces written, the first selected by default."""
+
+
+def mtlx_surface_choice(value: str) -> str:
+    """`value` unless it is not one of `MTLX_SURFACE_CHOICES` (the option's callback)."""
+    if value not in MTLX_SURFACE_CHOICES:
+        raise typer.BadParameter(f"{value!r} is not one of {', '.join(MTLX_SURFACE_CHOICES)}")
+    return value
+
+
+def mtlx_surfaces(value: str) -> tuple[str, ...]:
+    """The surfaces of a checked `--mtlx-surface` value (`MTLX_SURFACE_CHOICES`)."""
+    return MTLX_SURFACE_CHOICES[mtlx_surface_choice(value)]
+
+
+MtlxSurface = Annotated[str, typer.Option(
+    "--mtlx-surface", metavar="SURFACE", callback=mtlx_surface_choice,
+    help="MaterialX surfaces of the fitted USD layers: both (open_pbr_surface selected, "
+         "standard_surface as the variant beside it), open_pbr_surface or standard_surface")]

@@ -1,5 +1,6 @@
-"""A fitted `brdf` model as the shading models that other renderers show: UsdPreviewSurface
-and OpenPBR Surface inputs, chosen by their own loss against the fit's samples.
+"""A fitted `brdf` model as the shading models that other renderers show: UsdPreviewSurface,
+OpenPBR Surface and Autodesk Standard Surface inputs, chosen by their own loss against the
+fit's samples.
 
 **The fitted model's parts.** The lobes of the model (one, or those of a `Sum`) are read as
 
@@ -25,6 +26,12 @@ and OpenPBR Surface inputs, chosen by their own loss against the fit's samples.
 | UsdPreviewSurface | `dielectric` | `metallic = 0`, `ior` from the mean `F0` (`(1 + √F0)/(1 - √F0)`), `diffuseColor = ρ` |
 | OpenPBR | `metal` | `base_metalness = 1`, `base_color = F0`, `specular_color` = the F82 tint (exact for a `Schlick` or F82 lobe; the diffuse lobe is lost) |
 | OpenPBR | `dielectric` | `base_metalness = 0`, `base_color = ρ`, `specular_ior` from the mean `F0`, `specular_color = F0 / F0(ior)` (per-channel tint, clipped to 1) |
+| Standard Surface | `metal` | `metalness = 1`, `base_color = F0`, `specular_color = 1` (the artistic-IOR conductor of reflectivity `F0` and a white edge; the diffuse lobe is lost) |
+| Standard Surface | `metal_tint` | as `metal`, with the edge tint `specular_color` = the F82 tint |
+| Standard Surface | `dielectric` | `metalness = 0`, `base_color = ρ`, `specular_IOR` from the mean `F0`, `specular_color = F0 / F0(ior)` |
+
+Standard Surface's roughness is `specular_roughness = α^(1/2)` with `specular_anisotropy
+= 1 - αv/αu` for `αu > αv` (its `αx = α/s`, `αy = α s`, `s = √(1 - a)`, capped at 0.98).
 
 Each candidate is mapped back to lobes by `brdf.surfaces` (the same mapping the reader
 uses) and scored by the `log` loss against the samples (`fitting.losses`); the lowest wins.
@@ -43,14 +50,14 @@ import numpy as np
 from brdf import AbstractBRDF, BlinnPhong, Lambertian, Phong, Schlick, Sum
 from brdf.fresnel import F82_COS
 from brdf.microfacet import AbstractMicrofacet
-from brdf.surfaces import open_pbr, preview
+from brdf.surfaces import open_pbr, preview, standard_surface
 from brdf.surfaces.base import ior_to_f0
 from common.colour import as_rgb
 
 from . import losses, plans
 from .samples import Samples
 
-SHADING_MODELS = ("UsdPreviewSurface", "open_pbr_surface")
+SHADING_MODELS = ("UsdPreviewSurface", "open_pbr_surface", "standard_surface")
 _REFERENCE_PAIRS = 4096
 
 
@@ -180,6 +187,33 @@ def open_pbr_candidates(p: Parts) -> dict[str, dict]:
     return out
 
 
+def _standard_surface_roughness(p: Parts) -> tuple[float, float]:
+    """`(specular_roughness, specular_anisotropy)` with Standard Surface's
+    `α = r²`, `αx = α / s`, `αy = α s`, `s = √(1 - a)` equal to `(αu, αv)` when `αu >= αv`
+    (`α = √(αu αv)`, `s = √(αv / αu)`; isotropic otherwise, as for OpenPBR)."""
+    au, av = p.alpha_u, p.alpha_v
+    if au <= av:
+        return _roughness(p), 0.0
+    return _roughness(p), float(min(1.0 - av / au, 0.98))
+
+
+def standard_surface_candidates(p: Parts) -> dict[str, dict]:
+    """Standard Surface inputs per variant (module table)."""
+    roughness, anisotropy = _standard_surface_roughness(p)
+    common = {"base": 1.0, "specular": 1.0, "specular_roughness": roughness,
+              "specular_anisotropy": anisotropy}
+    ior = _ior_of(float(p.f0.mean()))
+    tint = p.f0 / max(float(ior_to_f0(ior)), 1e-6)
+    out = {"dielectric": {"base_color": _t(p.diffuse), "metalness": 0.0, "specular_IOR": ior,
+                          "specular_color": _t(tint), **common}}
+    if p.has_specular:
+        out["metal"] = {"base_color": _t(p.f0), "metalness": 1.0,
+                        "specular_color": (1.0, 1.0, 1.0), **common}
+        out["metal_tint"] = {"base_color": _t(p.f0), "metalness": 1.0,
+                             "specular_color": _t(p.f82), **common}
+    return out
+
+
 @eqx.filter_jit
 def _log_loss(model, wi, wo, value, weight):
     return losses.loss("log", model.eval(wi, wo), value, wi[:, 2], weight)
@@ -195,13 +229,16 @@ def _reference(model: AbstractBRDF, samples: Samples | None):
 
 
 def approximate(model: AbstractBRDF, samples: Samples | None = None) -> dict[str, Approximation]:
-    """The best UsdPreviewSurface and OpenPBR stand-ins for `model`, by `log` loss against
+    """The best UsdPreviewSurface, OpenPBR and Standard Surface stand-ins for `model`, by
+    `log` loss against
     `samples` (or against `model` itself when None); see the module docstring."""
     arrays, reference = _reference(model, samples)
     p = parts(model)
     out = {}
-    for name, module, candidates in (("UsdPreviewSurface", preview, preview_candidates(p)),
-                                     ("open_pbr_surface", open_pbr, open_pbr_candidates(p))):
+    for name, module, candidates in (
+            ("UsdPreviewSurface", preview, preview_candidates(p)),
+            ("open_pbr_surface", open_pbr, open_pbr_candidates(p)),
+            ("standard_surface", standard_surface, standard_surface_candidates(p))):
         scores = {variant: float(_log_loss(module.to_brdf(inputs).model, *arrays))
                   for variant, inputs in candidates.items()}
         variant = min(scores, key=scores.get)

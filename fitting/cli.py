@@ -35,10 +35,12 @@ from common.cli_options import (
     MAX_MEMORY_HELP,
     Cluster,
     ClusterTimeout,
+    MtlxSurface,
     Workers,
     check_cluster,
     cluster_session,
     memory_limit,
+    mtlx_surfaces,
     non_negative_finite,
     usage_error,
 )
@@ -280,6 +282,7 @@ def fit(
     tolerance: Annotated[float, Opt(help="selection: relative slack on the best loss (>= 0)",
                                     callback=non_negative_finite)] = 0.1,
     usd: Annotated[Path | None, Opt(help="write the fitted materials as a USD layer")] = None,
+    mtlx_surface: MtlxSurface = "both",
     progress: Annotated[bool, Opt(help="progress bar (fit groups done, running, failed)")] = True,
     max_memory: MaxMemory = None,
     cache: Annotated[Path | None, Opt(help="keep each fit group's fits here as it finishes "
@@ -295,6 +298,7 @@ def fit(
     from common import memory
 
     check_cluster(workers, cluster)
+    surfaces = mtlx_surfaces(mtlx_surface)
     from .report import report_files
 
     reported = {} if report is None else {
@@ -340,7 +344,8 @@ def fit(
                 from .usd_export import write_material_layer
 
                 write_material_layer(chosen, usd, {f.path.stem: f.samples for f in fitted
-                                                    if f.path.stem in chosen})
+                                                    if f.path.stem in chosen},
+                                     surfaces=surfaces)
             typer.echo(f"usd: {len(chosen)} materials -> {usd}" if chosen else
                        f"usd: nothing to export, {usd} not written")
     except _ERRORS as exc:

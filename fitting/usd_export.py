@@ -8,13 +8,14 @@ outputs:
 | --- | --- | --- |
 | `outputs:surface` (universal) | `PreviewSurface`, `info:id = "UsdPreviewSurface"` | the best UsdPreviewSurface stand-in (`fitting.approximations`): usdview, Omniverse, Houdini, Blender and every Hydra delegate render it |
 | `outputs:brdf:surface` (`brdf`) | `Shader`, `info:id = "brdf:<model>"` (for example `brdf:ggx+lambert`) | the exact fit: inputs are the model's parameters, scalars as `float`, RGB as `color3f` |
-| `outputs:mtlx:surface` (`mtlx`) | `SR_<name>`, `info:id = "ND_open_pbr_surface_surfaceshader"` | the best OpenPBR Surface stand-in, a MaterialX document built with the `materialx` package (`common.mtlx`), checked by its `validate()`, written as UsdShade prims as `usdMtlx` does and as a `.mtlx` file beside the layer |
+| `outputs:mtlx:surface` (`mtlx`) | `SR_<name>`, `info:id = "ND_open_pbr_surface_surfaceshader"` (or `ND_standard_surface_surfaceshader`) | the best OpenPBR Surface and Autodesk Standard Surface stand-ins, one per variant of the material's variant set `mtlxSurface` (`open_pbr_surface`, selected by default, and `standard_surface`; or the ones chosen, first selected); a MaterialX document built with the `materialx` package (`common.mtlx`), checked by its `validate()`, written as UsdShade prims as `usdMtlx` does and as a `.mtlx` file beside the layer, where the first surface's material is `<name>` and the other's `<name>_<surface>` |
 
 Readers pick the context they know; the workbench prefers `brdf` (`renderer.usd.materials`).
 
 **customData** on the material prim (nested dictionaries under `brdf`): `brdf:source`,
 `brdf:loss` (the optimised loss's name), `brdf:losses:<name>` (every loss of the fit), and
-per stand-in `brdf:approximations:<UsdPreviewSurface|open_pbr_surface>:` `variant` (the
+per stand-in `brdf:approximations:<UsdPreviewSurface|open_pbr_surface|standard_surface>:`
+`variant` (the
 candidate chosen), `log` (its own `log` loss) and `reference` (`samples`: against the fit's
 samples, when `write_material_layer` is given them; `fit`: against the fitted model on a
 uniform plan).
@@ -40,7 +41,7 @@ from __future__ import annotations
 
 import contextlib
 import re
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 from common.atomic import atomic_path
@@ -49,6 +50,10 @@ from .approximations import Approximation, approximate
 from .result import FitResult
 from .samples import Samples
 
+MTLX_SURFACES = ("open_pbr_surface", "standard_surface")
+"""The MaterialX surface shaders a fitted layer can carry (`write_material_layer`)."""
+MTLX_VARIANT_SET = "mtlxSurface"
+"""The variant set choosing which of them the material's `outputs:mtlx:surface` reads."""
 SHADER_ID_PREFIX = "brdf:"
 RENDER_CONTEXT = "brdf"
 """The render context of the exact fitted shader (`outputs:brdf:surface`)."""
@@ -111,8 +116,9 @@ def define_shader(stage, path: str, result: FitResult):
 
 
 def write_material_layer(fits: Mapping[str, FitResult], path,
-                         samples: Mapping[str, Samples] | None = None) -> Path:
-    """Write `fits` (material name -> result) as a `.usda` layer at `path` and its OpenPBR
+                         samples: Mapping[str, Samples] | None = None,
+                         surfaces: Sequence[str] = MTLX_SURFACES) -> Path:
+    """Write `fits` (material name -> result) as a `.usda` layer at `path` and its MaterialX
     materials as a MaterialX document beside it (`path` with the suffix `.mtlx`), both
     atomically; see the module docstring.
 
@@ -122,6 +128,8 @@ def write_material_layer(fits: Mapping[str, FitResult], path,
     - `path`: the `.usda` file to write.
     - `samples`: the samples each fit was made from, by the same names; the stand-ins are
       chosen and scored against them (against the fitted model where a name is missing).
+    - `surfaces`: the MaterialX surface shaders written (`MTLX_SURFACES`, in order of
+      preference: the first is the `mtlx` surface's variant selected by default).
 
     A result whose parameters no model accepts (a failed fit) gets its exact shader only,
     and the reason in `customData` (`brdf:approximations:error`); the others go on.
@@ -132,6 +140,10 @@ def write_material_layer(fits: Mapping[str, FitResult], path,
 
     from common import mtlx
 
+    unknown = [name for name in surfaces if name not in MTLX_SURFACES]
+    if unknown or not surfaces:
+        raise ValueError(f"MaterialX surfaces {unknown or list(surfaces)} are not among "
+                         f"{', '.join(MTLX_SURFACES)}")
     path = Path(path)
     stage = Usd.Stage.CreateInMemory()
     UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
@@ -154,12 +166,18 @@ def write_material_layer(fits: Mapping[str, FitResult], path,
         if not stand_ins:
             material.GetPrim().SetCustomDataByKey("brdf:approximations:error", error)
             continue
-        open_pbr = stand_ins["open_pbr_surface"]
-        node = mtlx.surface_material(doc, name, "open_pbr_surface", open_pbr.inputs)
-        mtlx.author_material(node, stage, material.GetPath())
+        variants = material.GetPrim().GetVariantSets().AddVariantSet(MTLX_VARIANT_SET)
+        for k, surface in enumerate(surfaces):
+            node = mtlx.surface_material(doc, name if k == 0 else f"{name}_{surface}", surface,
+                                         stand_ins[surface].inputs)
+            variants.AddVariant(surface)
+            variants.SetVariantSelection(surface)
+            with variants.GetVariantEditContext():
+                mtlx.author_material(node, stage, material.GetPath())
+        variants.SetVariantSelection(surfaces[0])
     ok, message = mtlx.validate(doc)
     if not ok:
-        raise ValueError(f"{path}: the OpenPBR MaterialX document does not validate: {message}")
+        raise ValueError(f"{path}: the MaterialX document does not validate: {message}")
     with contextlib.ExitStack() as stack:
         usda = stack.enter_context(atomic_path(path))
         usda.write_text(stage.GetRootLayer().ExportToString())

@@ -35,11 +35,13 @@ from common.cli_options import (
     MAX_MEMORY_HELP,
     Cluster,
     ClusterTimeout,
+    MtlxSurface,
     Workers,
     check_cluster,
     cluster_session,
     finite,
     memory_limit,
+    mtlx_surfaces,
     positive_finite,
     usage_error,
 )
@@ -224,6 +226,7 @@ def compare_command(
                                       "(uniform) or to the scene's own direction pairs "
                                       "(scene)")] = "uniform",
     samples: Annotated[int, Opt(min=1, help="measurement pairs per material")] = 6000,
+    mtlx_surface: MtlxSurface = "both",
     seed: Annotated[int, Opt(help="render seed")] = 0,
     cache: Annotated[Path | None, Opt(help="cache directory (default OUTPUT/cache); a run "
                                            "again, or after an interruption, reuses what it "
@@ -270,7 +273,7 @@ def compare_command(
             width=width, height=height, spp=spp, batches=batches, max_spp=max_spp,
             reference_spp=reference_spp, max_depth=max_depth, tolerance=tolerance,
             confidence=confidence, error=error, fit_weighting=fit_weighting, seed=seed,
-            fit=FitSettings(count=samples, seed=seed))
+            mtlx_surfaces=mtlx_surfaces(mtlx_surface), fit=FitSettings(count=samples, seed=seed))
     except ValueError as exc:  # an unknown model or mode name, inconsistent options
         raise usage_error(exc, "--models / --modes / the selection options") from None
     try:

@@ -451,20 +451,74 @@ def test_fitted_layer_has_three_outputs_and_passes_the_checks(fitted_layer):
                        "mtlx": "ND_open_pbr_surface_surfaceshader"}
         data = material.GetPrim().GetCustomData()["brdf"]
         assert data["source"] == name and data["losses"]["log"] == 0.0
-        for model in ("UsdPreviewSurface", "open_pbr_surface"):
+        for model in ("UsdPreviewSurface", "open_pbr_surface", "standard_surface"):
             approximation = data["approximations"][model]
             assert approximation["reference"] == "samples"
             assert np.isfinite(approximation["log"]) and approximation["log"] >= 0
         # A stand-in that the shading model holds exactly has no loss to speak of.
         if name == "plastic":
-            assert data["approximations"]["UsdPreviewSurface"]["log"] < 1e-10
-            assert data["approximations"]["open_pbr_surface"]["log"] < 1e-10
+            for model in ("UsdPreviewSurface", "open_pbr_surface", "standard_surface"):
+                assert data["approximations"][model]["log"] < 1e-10, model
+        # The mtlx surface is a variant: OpenPBR by default, Standard Surface on request.
+        variants = material.GetPrim().GetVariantSets().GetVariantSet("mtlxSurface")
+        assert variants.GetVariantNames() == ["open_pbr_surface", "standard_surface"]
+        assert variants.GetVariantSelection() == "open_pbr_surface"
     # usd-core's validators (Sdr input types of UsdPreviewSurface, encapsulation, ...).
     assert schema_errors(path) == []
     # The MaterialX document beside the layer passes MaterialX's own validate().
     doc = mtlx.read_document(path.with_suffix(".mtlx"))
     assert mtlx.validate(doc) == (True, "")
-    assert sorted(m.getName() for m in doc.getMaterialNodes()) == ["gold", "plastic"]
+    assert sorted(m.getName() for m in doc.getMaterialNodes()) == [
+        "gold", "gold_standard_surface", "plastic", "plastic_standard_surface"]
+
+
+def test_standard_surface_export_round_trips(fitted_layer, tmp_path):
+    """The `standard_surface` variant of each fitted material, read back by the renderer
+    through the `mtlx` context, has the inputs of the `.mtlx` document's
+    `<name>_standard_surface` material and the model `brdf.surfaces.standard_surface` makes
+    of them; the `.mtlx` material referenced alone reads the same."""
+    from brdf.surfaces import standard_surface
+
+    path, fits = fitted_layer
+    doc = mtlx.read_document(path.with_suffix(".mtlx"))
+    rng = np.random.default_rng(5)
+    v = rng.normal(size=(2, 128, 3))
+    v[..., 2] = np.abs(v[..., 2]) + 0.05
+    wi, wo = (v / np.linalg.norm(v, axis=-1, keepdims=True)).astype(np.float32)
+    for name in fits:
+        written = mtlx.node_inputs(doc.getNode(f"SR_{name}_standard_surface"))
+        assert written["metalness"] in (0.0, 1.0)
+        expected = standard_surface.to_brdf(written).model
+        for label, reference in (
+                ("usd", f'@{path}@</Materials/{name}> (variants = {{string mtlxSurface = '
+                        f'"standard_surface"}})'),
+                ("mtlx", f'@{path.with_suffix(".mtlx")}@</MaterialX/Materials/'
+                         f'{name}_standard_surface>')):
+            target, _, variant = reference.partition(" (")
+            stage = tmp_path / f"{name}_{label}.usda"
+            stage.write_text(f"""#usda 1.0
+def Material "Look" (
+    prepend references = {target}
+    {variant[:-1] if variant else ""}
+)
+{{
+}}
+def Mesh "Quad" (prepend apiSchemas = ["MaterialBindingAPI"])
+{{
+    int[] faceVertexCounts = [3]
+    int[] faceVertexIndices = [0, 1, 2]
+    point3f[] points = [(0, 0, 0), (1, 0, 0), (0, 1, 0)]
+    rel material:binding = </Look>
+}}
+""")
+            record = next(r for r in load_stage(stage, render_contexts=("mtlx",)).scene.materials
+                          if r.name == "/Look")
+            assert record.source == "mtlx:standard_surface", (name, label)
+            for key, value in written.items():
+                np.testing.assert_allclose(record.inputs[key], value, rtol=1e-6,
+                                           err_msg=f"{name} {label} {key}")
+            np.testing.assert_allclose(f(record.model.eval(wi, wo)), f(expected.eval(wi, wo)),
+                                       rtol=1e-5, atol=1e-7)
 
 
 def test_schema_errors_can_fail(fitted_layer, tmp_path):

@@ -12,8 +12,18 @@ import numpy as np
 import pytest
 from PIL import Image
 from pxr import Usd, UsdShade
-from test_textures import (CAMERA, CORNERS, DIFFUSE, TEXELS, _options, look, quad, sun,
-                           texture_shader, write_stage)
+from test_textures import (
+    CAMERA,
+    CORNERS,
+    DIFFUSE,
+    TEXELS,
+    _options,
+    look,
+    quad,
+    sun,
+    texture_shader,
+    write_stage,
+)
 
 from common import mtlx
 from renderer.rendering import render

@@ -574,3 +574,35 @@ def test_materials_of_one_file_share_one_float32_image(tmp_path):
     textures = load_stage(stage).scene.textures
     assert len(textures.nodes) == 2 and len(textures.images) == 1
     assert textures.images[0].dtype == np.float32
+
+
+@pytest.mark.parametrize("mode", ["direct", "path"])
+def test_a_constant_opacity_below_the_threshold_cuts_the_whole_surface_out(tmp_path, mode):
+    """A quad of constant opacity 0.3 under opacityThreshold 0.5 is not there: the scene
+    renders as the wall alone (paired, same seed) and its triangles are dropped; at opacity
+    0.6 the quad is kept, opaque (above the threshold), with no note about opacity. The
+    reference builds its meshes from the same triangles."""
+    front = "[(-1, -1, 1), (1, -1, 1), (1, 1, 1), (-1, 1, 1)]"
+    wall = constant_look("Back", (0.2, 0.6, 0.2))
+
+    def veil(opacity):
+        return look("Veil", f'''
+                color3f inputs:diffuseColor = (0.8, 0.8, 0.8)
+                float inputs:opacity = {opacity}
+                float inputs:opacityThreshold = 0.5''')
+
+    gone, warnings = load_stage(write_stage(tmp_path, "gone", veil(0.3) + wall,
+                                            quad("Front", "Veil", front) + quad("Wall", "Back")
+                                            + sun(30.0) + CAMERA))
+    alone = load_stage(write_stage(tmp_path, "alone", wall, quad("Wall", "Back") + sun(30.0)
+                                   + CAMERA)).scene
+    kept, kept_warnings = load_stage(write_stage(tmp_path, "kept", veil(0.6) + wall,
+                                                 quad("Front", "Veil", front)
+                                                 + quad("Wall", "Back") + sun(30.0) + CAMERA))
+    assert any("cut out" in w and "/World/Looks/Veil" in w for w in warnings), warnings
+    assert len(gone.geometry.vertices) == len(alone.geometry.vertices)
+    assert not any("opacity" in w for w in kept_warnings), kept_warnings
+    assert len(kept.geometry.vertices) > len(alone.geometry.vertices)
+    options = _options(mode, spp=4, **({"max_depth": 3} if mode == "path" else {}))
+    np.testing.assert_allclose(render(gone, options).image, render(alone, options).image,
+                               rtol=1e-5, atol=1e-7)

@@ -11,7 +11,7 @@
 | `clearcoat` `c` | 0 | second lobe `GGX(α = clearcoatRoughness², GeneralizedSchlick(c · R, c))`: the white coat's Schlick curve `R → 1` weighted by `c` |
 | `clearcoatRoughness` | 0.01 | the coat's roughness |
 | `emissiveColor` | (0, 0, 0) | emitted radiance |
-| `opacity`, `opacityThreshold` | 1, 0 | not part of the BRDF: the renderer cuts the surface out where a textured opacity is below a positive threshold (`renderer.textures.cut_out`); a constant opacity is noted when not 1 |
+| `opacity`, `opacityThreshold` | 1, 0 | not part of the BRDF: with a positive threshold, the surface is cut out where the opacity is below it (a textured opacity per point, `renderer.textures.cut_out`; a constant one removes the material's surfaces at load, `renderer.usd.materials`) and opaque elsewhere; with threshold 0, an opacity below 1 is noted (rendered opaque) |
 | `displacement` | 0 | not represented (noted when not at the default) |
 | `normal` | (0, 0, 1) | a constant is not represented (noted); a texture on it is a normal map that the renderer applies to the shading frame (`renderer.textures`) |
 | `occlusion` | 1 | ignored: it only affects indirect light in real-time renderers |
@@ -111,7 +111,8 @@ def to_brdf(values: Mapping, *, all_lobes: bool = False) -> SurfaceModel:
         coat_alpha = alpha_from_roughness(inputs.number("clearcoatRoughness", 0.0, 1.0))
         r = float(ior_to_f0(inputs.number("ior")))
         lobes.append(schlick_lobe(coat_alpha, coat_alpha, coat * r, coat))
-    inputs.note_unless(inputs.number("opacity") >= 1.0, "opacity < 1 is not supported (rendered opaque)")
+    inputs.note_unless(inputs.number("opacity") >= 1.0 or inputs.number("opacityThreshold") > 0.0,
+                       "opacity < 1 is not supported (rendered opaque)")
     inputs.note_unless(inputs.number("displacement") == 0.0, "displacement is not supported")
     inputs.note_unless(np.allclose(inputs.color("normal", -1.0, 1.0), (0.0, 0.0, 1.0)),
                        "the normal input is not supported")

@@ -79,7 +79,7 @@ from common.units import RETRIES, Runner
 from fitting import measure_eval, plans
 from fitting.merl import to_table
 from fitting.result import FitResult
-from fitting.usd_export import write_material_layer
+from fitting.usd_export import MTLX_SURFACES, write_material_layer
 from renderer import trace
 from renderer.compare import cost as cost_mod
 from renderer.compare.cache import Cache, content_key, stage_fingerprint
@@ -135,6 +135,8 @@ class CompareOptions:
       samplers (`renderer.compare.paired`).
     - `fit_weighting`: `uniform` (fits to the uniform plan) or `scene` (fits to the scene's
       own direction pairs; the report also gives the uniform fits' selection).
+    - `mtlx_surfaces`: the MaterialX surfaces of the fitted layers
+      (`fitting.usd_export.write_material_layer`).
     - `scene_pairs`: pairs per material for the scene-weighted losses.
     - `fit`: measurement and fit settings; `seed`: render seed.
     """
@@ -153,6 +155,7 @@ class CompareOptions:
     error: str = "pixel"
     share_samples: bool = True
     fit_weighting: str = "uniform"
+    mtlx_surfaces: tuple[str, ...] = MTLX_SURFACES
     scene_pairs: int = 100_000
     seed: int = 0
     fit: FitSettings = FitSettings()
@@ -444,12 +447,14 @@ def _fit_step(scene: Scene, options: CompareOptions, cache: Cache, say, runner: 
                          scene_pairs=scene_pairs, runner=runner)
 
 
-def _write_layers(outcome: FitOutcome, models, out: Path, suffix: str = "") -> None:
+def _write_layers(outcome: FitOutcome, models, out: Path, suffix: str,
+                  surfaces: tuple[str, ...]) -> None:
     for model in models:
         layer = {name: mf.fits[model] for name, mf in outcome.fits.items() if model in mf.fits}
         if layer:
             write_material_layer(layer, out / f"fitted_{model.replace('+', '_')}{suffix}.usda",
-                                 {name: outcome.fits[name].samples for name in layer})
+                                 {name: outcome.fits[name].samples for name in layer},
+                                 surfaces=surfaces)
 
 
 def _candidates(outcome: FitOutcome) -> dict[str, dict[str, AbstractBRDF]]:
@@ -486,7 +491,7 @@ def _fit_candidates(scene, options: CompareOptions, cache: Cache, out: Path, pai
             fits.setdefault(name, {}).update({f"{m}{suffix}": r for m, r in mf.fits.items()})
         skipped.update(outcome.skipped)
         log.errors.extend(outcome.failed.values())
-        _write_layers(outcome, options.models, out, file_suffix)
+        _write_layers(outcome, options.models, out, file_suffix, options.mtlx_surfaces)
         candidates[plan] = _candidates(outcome)
     return _Fitted(candidates=candidates, fits=fits, skipped=skipped,
                    seconds=time.perf_counter() - t0)

@@ -94,6 +94,19 @@ def python_value(value):
 
 
 
+def _cut_away(shader, textures, time) -> bool:
+    """Whether a UsdPreviewSurface's constant `opacity` is below its positive
+    `opacityThreshold` (a textured opacity is cut per point instead)."""
+    if textures is not None and textures.textures("opacity"):
+        return False
+    values = {}
+    for name, default in (("opacity", 1.0), ("opacityThreshold", 0.0)):
+        inp = shader.GetInput(name)
+        value = inp.Get(time) if inp else None
+        values[name] = float(default if value is None else value)
+    return 0.0 < values["opacityThreshold"] and values["opacity"] < values["opacityThreshold"]
+
+
 class MaterialCollector:
     """Builds the material table while the loader walks the stage.
 
@@ -111,6 +124,10 @@ class MaterialCollector:
         self.records: list[MaterialRecord] = []
         self._by_material: dict[str, int | None] = {}
         self._by_color: dict[tuple, int] = {}  # (source, r, g, b) -> row
+        self.cut_away: set[int] = set()
+        """Rows whose surfaces are not there: a constant `opacity` below a positive
+        `opacityThreshold` (UsdPreviewSurface's cut-out rule); the loader drops their
+        triangles, so every mode and the reference see the same scene."""
 
     # -- public ------------------------------------------------------------------------------
     def material_for(self, prim: Usd.Prim, gprim: Usd.Prim | None = None) -> int:
@@ -194,6 +211,10 @@ class MaterialCollector:
                 shader.GetPath(),
             )
             return None
+        if node == "UsdPreviewSurface" and _cut_away(shader, textures, self.time):
+            self.log.add(f"opacity below opacityThreshold: the surfaces bound to {path} are cut "
+                         "out (not rendered)", shader.GetPath())
+            self.cut_away.add(len(self.records))
         return self._append(
             MaterialRecord(
                 name=str(path),

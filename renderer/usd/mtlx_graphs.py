@@ -148,16 +148,16 @@ def _pair(a: Value, b: Value) -> tuple[tuple[Affine, ...], tuple[Affine, ...]]:
 
 
 def add(a: Value, b: Value) -> Value:
-    return Value(tuple(p + q for p, q in zip(*_pair(a, b))))
+    return Value(tuple(p + q for p, q in zip(*_pair(a, b), strict=True)))
 
 
 def subtract(a: Value, b: Value) -> Value:
-    return Value(tuple(p + q.scaled(-1.0) for p, q in zip(*_pair(a, b))))
+    return Value(tuple(p + q.scaled(-1.0) for p, q in zip(*_pair(a, b), strict=True)))
 
 
 def multiply(a: Value, b: Value, what: str = "multiply") -> Value:
     out = []
-    for p, q in zip(*_pair(a, b)):
+    for p, q in zip(*_pair(a, b), strict=True):
         if q.constant:
             out.append(p.scaled(q.bias))
         elif p.constant:
@@ -169,7 +169,7 @@ def multiply(a: Value, b: Value, what: str = "multiply") -> Value:
 
 def divide(a: Value, b: Value) -> Value:
     out = []
-    for p, q in zip(*_pair(a, b)):
+    for p, q in zip(*_pair(a, b), strict=True):
         if not q.constant:
             raise Unsupported("divide by a textured value")
         out.append(p.scaled(1.0 / q.bias if q.bias != 0.0 else 0.0))
@@ -302,7 +302,7 @@ class GraphEvaluator:
     def _op_luminance(self, x, n, _):
         colour, coefficients = x.value("in"), x.value("lumacoeffs").numbers()
         total = Affine()
-        for channel, k in zip(colour.channels[:3], coefficients):
+        for channel, k in zip(colour.channels[:3], coefficients, strict=False):
             total = total + channel.scaled(float(k))
         alpha = colour.channels[3:4]
         return Value(((total,) * 3 + tuple(alpha))[:n])

@@ -294,6 +294,14 @@ class _Loader:
                 row = self.materials.material_for(subset.GetPrim(), prim)
                 material[np.isin(part.face, np.asarray(faces, dtype=np.int64))] = row
         self._read_uv(prim, part, material)
+        kept = ~np.isin(material, list(self.materials.cut_away))
+        if not kept.all():  # surfaces of cut-out materials are not there
+            if not kept.any():
+                return None
+            part = dataclasses.replace(part, **{
+                k: getattr(part, k)[kept] for k in ("vertices", "normals", "face", "corners", "uv")
+                if getattr(part, k) is not None})
+            material = material[kept]
         return part, material
 
     def _read_uv(self, prim, part, material):
