@@ -394,3 +394,32 @@ def test_fit_all_51_materials_in_one_batch(materials):
             assert np.isfinite(r.losses["log"]) and r.status != "failed", (name, material)
             assert not any(f.startswith("nonfinite") for f in r.flags), (name, material)
         assert results[0].batch_size == 51
+
+
+def test_dispatch_evaluates_tabulated_materials_without_a_table_per_point(ggx_table, rng):
+    """Two `Tabulated` materials (one group) and a Lambertian in the renderer's material
+    table: every point gets its own material's value and sample, and no intermediate of
+    the traced evaluation holds a table per point (lanes × 4.4 million values: the 268 GB
+    a path batch of the material-lineup truth asked for)."""
+    from renderer.integrators.materials import MaterialDispatch
+    from renderer.scene import MaterialLayout
+
+    other = brdf.Tabulated.from_model(blinn_phong_lambert())
+    models = [ggx_table, brdf.Lambertian([0.2, 0.4, 0.6]), other]
+    stacked, group_of, slot_of = MaterialLayout.of([models]).stack(models)
+    table = MaterialDispatch(models=stacked, group_of=jnp.asarray(group_of),
+                             slot_of=jnp.asarray(slot_of), emission=jnp.zeros((3, 3)))
+    n = 512
+    material = jnp.asarray(rng.integers(0, 3, n), jnp.int32)
+    wi, wo = f32(random_hemisphere(rng, n)), f32(random_hemisphere(rng, n))
+    got = np.asarray(table.eval(material, wi, wo))
+    for m, model in enumerate(models):
+        rows = np.asarray(material) == m
+        np.testing.assert_allclose(got[rows], np.asarray(model.eval(wi, wo))[rows], rtol=1e-6)
+    cells = ggx_table.values.size
+    for fn, args in ((table.eval, (material, wi, wo)),
+                     (table.sample, (material, wo, f32(rng.random((n, 2)))))):
+        jaxpr = jax.make_jaxpr(fn)(*args)
+        largest = max(np.prod(v.aval.shape) for e in jaxpr.eqns for v in e.outvars
+                      if hasattr(v.aval, "shape"))
+        assert largest < 2 * cells, (fn.__name__, largest)

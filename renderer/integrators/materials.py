@@ -3,8 +3,10 @@
 The table holds one stacked `brdf` model per group of the scene's `MaterialLayout`
 (`renderer.scene`): the model signatures the kernel is compiled for, with a slot per
 material that may take each. A call evaluates each group's model on every shading point,
-with that group's parameters gathered per point (`slot_of`), then keeps the group's result
-where the point's material belongs to it (`group_of`; a `where` per group). Which material
+with that group's parameters gathered per point (`slot_of`; a group whose models hold
+large arrays, a `Tabulated` measurement, is evaluated once per member instead,
+`LARGE_MEMBER_ELEMENTS`), then keeps the group's result where the point's material belongs
+to it (`group_of`; a `where` per group). Which material
 holds which model is data (`group_of`, `slot_of` and the stacked parameters), so a
 comparison that swaps models within one layout runs one compiled kernel. A `lax.switch` on
 the group index would lower to the same selects under `vmap`; the cost grows with the
@@ -106,6 +108,32 @@ def normal_mapped(surf: Surface, tangent_normal):
     return jnp.where(size > 1e-12, m / jnp.where(size > 1e-12, size, 1.0), n)
 
 
+LARGE_MEMBER_ELEMENTS = 1 << 14
+"""Array elements per member above which a group's models are not gathered per point: a
+`Tabulated` truth (4.4 million values on MERL's grid) gathered for every lane of a path
+batch would need lanes × 17 MB; such a group is evaluated once per member instead."""
+
+
+def _member_size(stacked) -> int:
+    """Array elements of one member of a stacked model (static: from the shapes)."""
+    return sum(leaf.size // max(leaf.shape[0], 1) for leaf in jax.tree.leaves(stacked)
+               if hasattr(leaf, "shape") and leaf.ndim)
+
+
+def _per_member(stacked_models, slot, fn, args):
+    """`fn` of every point, evaluated with each member of the stacked models in turn (the
+    member's arrays shared by all points, never gathered per point), and kept where the
+    point's `slot` is that member."""
+    count = jax.tree.leaves(stacked_models[0])[0].shape[0]
+    in_axes = (None,) * len(stacked_models) + (0,) * len(args)
+    out = None
+    for k in range(count):
+        member = [jax.tree.map(lambda leaf, k=k: leaf[k], m) for m in stacked_models]
+        result = jax.vmap(fn, in_axes=in_axes)(*member, *args)
+        out = result if out is None else select_lanes(slot == k, result, out)
+    return out
+
+
 class MaterialDispatch(eqx.Module):
     """Stacked `brdf` models of the layout's groups, each material's group, slot and
     emitted radiance `(M, 3)`, and the scene's textures (None without; module
@@ -187,6 +215,10 @@ class MaterialDispatch(eqx.Module):
         slot = slot_of[material]
         out = None
         for g in range(len(self.models)):
+            if _member_size(tables[0][g]) > LARGE_MEMBER_ELEMENTS:
+                result = _per_member([t[g] for t in tables], slot, fn, args)
+                out = result if out is None else select_lanes(group == g, result, out)
+                continue
             per_point = [jax.tree.map(lambda leaf: leaf[slot], t[g]) for t in tables]
             if inputs is not None and self.textured_groups[g]:
                 textured = self.textures.textured[material]
