@@ -311,7 +311,7 @@ def test_materialx_textures_load_without_falling_back(quads):
         assert not any("default" in w or "ignored" in w for w in warnings), warnings
 
 
-@pytest.mark.parametrize("mode", ["direct", "path"])
+@pytest.mark.parametrize("mode", ["opengl", "direct", "path"])
 @pytest.mark.parametrize("pair", [("preview", "mtlx"), ("tiled_preview", "tiled_mtlx")])
 def test_the_same_texture_as_usdpreviewsurface_and_materialx_renders_the_same(quads, mode, pair):
     """Paired renders (same seed) of the quad whose texture is a UsdPreviewSurface network

@@ -26,6 +26,13 @@ renderer sees). By `info:id`:
   textures sees. Other inputs driven by a texture or another shader use the model's default
   (warned). The MaterialX
   materials of a stage's `.mtlx` references arrive through `renderer.usd.materialx`.
+- **MaterialX node graphs** (a shader whose id is a MaterialX nodedef, `ND_...`): inputs
+  connected to nodes are reduced on the host (`renderer.usd.mtlx_graphs`); one that reads an
+  image makes the material textured through the same per-point slots
+  (`renderer.usd.mtlx_textures`).
+- **Cut-away materials** (`MaterialCollector.cut_away`): a UsdPreviewSurface whose constant
+  `opacity` is below a positive `opacityThreshold` is not there; the loader drops the
+  triangles bound to it (warned).
 - `emissiveColor` (or the MaterialX emission) is the material's emitted radiance; emitting
   triangles become area lights.
 - `info:id = "brdf:<model>"`: the registry model `brdf.get_model(model)`, built from the
