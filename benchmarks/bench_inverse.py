@@ -45,7 +45,7 @@ the first repetition.
 Prints one JSON object with the run's `conditions`. `python benchmarks/bench_inverse.py
 [--quick]` (`--quick`: 64 × 64 pixels, 128 target samples, 8 spp for ours, 60 Mitsuba
 iterations at one learning rate, thresholds 50 % and 35 %: at 8 spp on 64 × 64 pixels the
-fixed-seed bias keeps our error near 28 %).
+fixed-seed bias keeps our error above the full run's thresholds).
 """
 
 from __future__ import annotations

@@ -1,8 +1,8 @@
 """What every benchmark records beside its figures, and how it repeats the ones it compares.
 
-A timing is only as good as the machine it ran on: on a shared 2-core machine another
-process can halve one side of a comparison and not the other (Mitsuba's LLVM threads lose
-more under load than XLA's). So every script in `benchmarks/`:
+A timing is only as good as the machine it ran on: on a shared machine another process can
+slow one side of a comparison more than the other (the two sides use their threads
+differently). So every script in `benchmarks/`:
 
 1. calls `Conditions.start()` first, which reads the load average and warns on stderr when
    its 1-minute figure exceeds `LOAD_LIMIT` (1: more than half of the project's 2 cores

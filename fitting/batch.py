@@ -63,15 +63,27 @@ def load_for_fitting(path: Path) -> FileFits:
     return FileFits(Path(path), samples)
 
 
+class UnusableName(ValueError):
+    """A model, solver or loss name that cannot be used; `what` says which of the three
+    (`"model"`, `"solver"` or `"loss"`) and the message names it and the known ones."""
+
+    def __init__(self, what: str, message: str):
+        super().__init__(message)
+        self.what = what
+
+
 def check_names(models: Sequence[str], solvers: Sequence[str], loss: str) -> None:
-    """`ValueError` for an unknown model, solver or loss name, naming it and the known ones
-    (the message starts with `unknown model`, `unknown solver` or `unknown loss`)."""
-    for name in models:
-        get_model(name)
-    for name in solvers:
-        solver_info(name)
+    """`UnusableName` for a model (unknown, or a sum that repeats a lobe), solver or loss name
+    that cannot be used."""
+    checks = [("model", get_model, name) for name in models]
+    checks += [("solver", solver_info, name) for name in solvers]
+    for what, check, name in checks:
+        try:
+            check(name)
+        except ValueError as exc:
+            raise UnusableName(what, str(exc)) from None
     if loss not in LOSSES:
-        raise ValueError(f"unknown loss {loss!r}; known: {', '.join(LOSSES)}")
+        raise UnusableName("loss", f"unknown loss {loss!r}; known: {', '.join(LOSSES)}")
 
 
 def fit_files(

@@ -305,7 +305,7 @@ def fit(
         f"--report ({name})": report / name for name in report_files(files)}
     _check_outputs({"--output": output, "--usd": usd, **reported}, files,
                    {"--report": report}, owned={"--cache": cache})
-    from .batch import check_names, exportable, fit_files
+    from .batch import UnusableName, check_names, exportable, fit_files
     from .report import results_table, write_report
     from .result import save_results
 
@@ -313,9 +313,8 @@ def fit(
     solvers = solver or ["lm"]
     try:
         check_names(models, solvers, loss)
-    except ValueError as exc:  # a bad model, solver or loss name: nothing can run
-        raise usage_error(exc, next(o for o in ("--model", "--solver", "--loss")
-                                    if str(exc).startswith(f"unknown {o[2:]}"))) from None
+    except UnusableName as exc:  # a bad model, solver or loss name: nothing can run
+        raise usage_error(exc, f"--{exc.what}") from None
     try:
         with memory.limited(max_memory), \
                 cluster_session(workers, cluster, cluster_timeout) as client:

@@ -50,11 +50,18 @@ def test_fit_command_writes_everything_and_reports_a_bad_file(tmp_path):
     json.loads(out.read_text())
 
 
-def test_fit_command_rejects_an_unknown_model(tmp_path):
+@pytest.mark.parametrize(("args", "option", "message"), [
+    (["--model", "nonsense"], "--model", "unknown model"),
+    (["--model", "ggx+ggx"], "--model", "repeats a lobe"),
+    (["--solver", "nonsense"], "--solver", "unknown solver"),
+    (["--loss", "nonsense"], "--loss", "unknown loss"),
+])
+def test_fit_command_rejects_a_name_it_cannot_use_naming_the_option(tmp_path, args, option,
+                                                                    message):
     _write_lambert(tmp_path / "a.npz", [0.5, 0.5, 0.5])
-    r = runner.invoke(app, ["fit", str(tmp_path / "a.npz"), "--model", "nonsense"])
-    assert r.exit_code == 2
-    assert "unknown model" in r.output
+    r = runner.invoke(app, ["fit", str(tmp_path / "a.npz"), *args])
+    assert r.exit_code == 2, r.output
+    assert message in plain_output(r) and option in plain_output(r)
 
 
 # -- a batch keeps its good work ------------------------------------------------------------

@@ -133,8 +133,9 @@ class RadiositySolution(NamedTuple):
 def visibility_engine(scene: Scene, tree):
     """The ray engine of the form factors' and the first shot's shadow rays: `tree`, or
     Embree in its place where `tree` is the all-triangles kernel that `renderer.trace.build`
-    chooses for small scenes (right for camera rays; on the millions of shadow rays of the
-    form factors, 3.4 times the CPU time of Embree on the Cornell box) and Embree runs here,
+    chooses for small scenes (right for camera rays, which are coherent; the form factors'
+    millions of incoherent shadow rays gain from Embree's hierarchy, `docs/benchmarks.md`)
+    and Embree runs here,
     unless `BRDF_TRACE_BACKEND` names the engine."""
     if (tree.backend != "all" or os.environ.get(BACKEND_ENV)
             or jax.default_backend() != "cpu" or not embree.available()):
