@@ -35,7 +35,7 @@ import re
 from pathlib import Path
 
 import MaterialX as mx
-from pxr import Sdf, Usd, UsdShade
+from pxr import Sdf, Tf, Usd, UsdShade
 
 SDF_TYPES = {
     "float": Sdf.ValueTypeNames.Float,
@@ -133,7 +133,9 @@ def parse_value(mx_type: str, text: str):
     does not fit the type: `'1, 2, 3' is not a vector2 value (3 numbers, 2 expected)`)."""
     if mx_type in ("string", "filename"):
         return text
-    article = "an" if mx_type[0] in "aeiou" else "a"
+    if mx_type == "stringarray":
+        return tuple(word.strip() for word in text.split(","))
+    article = "an" if mx_type[:1] in tuple("aeiou") else "a"
     if mx_type == "boolean":
         word = text.strip().lower()
         if word not in ("true", "false", "1", "0"):
@@ -278,7 +280,7 @@ class _Author:
             usd_input.GetAttr().SetColorSpace(space)
         try:
             usd_input.Set(self._value(inp, sdf_type))
-        except ValueError as exc:
+        except (ValueError, Tf.ErrorException) as exc:
             self.problems.append(f"input {inp.getNamePath()}: {exc}; left unset (its default "
                                  "applies)")
 
@@ -357,6 +359,8 @@ class _Author:
             if self.source_dir is not None and text and not os.path.isabs(text):
                 text = str(self.source_dir / text)
             return Sdf.AssetPath(text)
+        if mx_type not in SDF_TYPES:  # written as its text, on a token input
+            return inp.getValueString()
         value = parse_value(mx_type, inp.getValueString())
         return sdf_type.type.pythonClass(value) if isinstance(value, tuple) and mx_type.startswith(
             "matrix") else value

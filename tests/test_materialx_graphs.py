@@ -54,6 +54,7 @@ VALUES = [
      tuple(tuple(float(i == j) for j in range(4)) for i in range(4))),
     ("floatarray", "1 2.5 3", (1.0, 2.5, 3.0)),
     ("integerarray", "1, 2", (1, 2)),
+    ("stringarray", "a, b c", ("a", "b c")),
 ]
 
 
@@ -337,3 +338,133 @@ def test_materialx_textured_quad_agrees_with_mitsuba(quads):
     scene = quads["mtlx"].scene
     assert load_scene(scene, SIZE, SIZE).warnings == ()
     assert_agrees(agreement(scene, 16, size=SIZE), "mtlx")
+
+
+# ---------------------------------------------------------------------------------------
+# Hostile graphs are warned, never a crash; MaterialX's edge rules
+# ---------------------------------------------------------------------------------------
+
+
+def _usd_graph(tmp_path, shaders: str, source: str):
+    """The value reaching `specular_roughness` of a `standard_surface` from `source`
+    (`<shader>.outputs:out`), with `shaders` authored directly as UsdShade prims."""
+    (tmp_path / "g.usda").write_text(f'''#usda 1.0
+def Material "M"
+{{
+    token outputs:mtlx:surface.connect = </M/SR.outputs:surface>
+    def Shader "SR"
+    {{
+        uniform token info:id = "ND_standard_surface_surfaceshader"
+        float inputs:specular_roughness.connect = </M/{source}.outputs:out>
+        token outputs:surface
+    }}
+{shaders}
+}}''')
+    stage = Usd.Stage.Open(str(tmp_path / "g.usda"))
+    shader = UsdShade.Shader(stage.GetPrimAtPath("/M/SR"))
+    return GraphEvaluator(Usd.TimeCode.Default()).input_value(shader, "specular_roughness")
+
+
+def _add(name: str, in1: str) -> str:
+    return f'''
+    def Shader "{name}"
+    {{
+        uniform token info:id = "ND_add_float"
+        {in1}
+        float inputs:in2 = 0.001
+        float outputs:out
+    }}'''
+
+
+@pytest.mark.parametrize(("case", "shaders", "message"), [
+    ("cycle", _add("A", "float inputs:in1.connect = </M/B.outputs:out>")
+     + _add("B", "float inputs:in1.connect = </M/A.outputs:out>"), "cycle"),
+    ("long chain", "".join(_add(f"N{k}", f"float inputs:in1.connect = </M/N{k + 1}.outputs:out>")
+                           for k in range(300)) + _add("N300", "float inputs:in1 = 0"),
+     "deeper than"),
+    ("a string on a float", _add("A", 'string inputs:in1 = "red"'), "float value"),
+    ("not finite", _add("A", "float inputs:in1 = nan"), "not finite"),
+])
+def test_hostile_graphs_do_not_reduce_and_say_why(tmp_path, case, shaders, message):
+    source = {"cycle": "A", "long chain": "N0"}.get(case, "A")
+    with pytest.raises(Unsupported, match=message):
+        _usd_graph(tmp_path, shaders, source)
+
+
+def test_convert_pads_and_switch_selects_as_the_library_graphs_do(tmp_path):
+    convert = _graph_value(tmp_path, '<constant name="c" type="vector2"><input name="value" '
+                           'type="vector2" value="0.3, 0.7" /></constant><convert name="v" '
+                           'type="vector4"><input name="in" type="vector2" nodename="c" />'
+                           '</convert><extract name="res" type="float"><input name="in" '
+                           'type="vector4" nodename="v" /><input name="index" type="integer" '
+                           'value="2" /></extract>', "float")
+    assert [_at(c) for c in convert.channels] == [0.0]
+    for which, expected in ((-1.0, 0.1), (0.0, 0.1), (1.5, 0.2), (12.0, 0.0)):
+        value = _graph_value(tmp_path, f'<switch name="res" type="float"><input name="in1" '
+                             f'type="float" value="0.1" /><input name="in2" type="float" '
+                             f'value="0.2" /><input name="which" type="float" value="{which}" />'
+                             '</switch>', "float")
+        assert _at(value.channels[0]) == pytest.approx(expected), which
+
+
+def test_only_colour_images_take_the_documents_colour_space(tmp_path):
+    """A document in `srgb_texture`: its colour image is decoded from sRGB, its float
+    (roughness) image is read as stored."""
+    (tmp_path / "g.mtlx").write_text('''<?xml version="1.0"?>
+<materialx version="1.39" colorspace="srgb_texture">
+  <image name="c" type="color3"><input name="file" type="filename" value="t.png" /></image>
+  <image name="r" type="float"><input name="file" type="filename" value="t.png" /></image>
+  <standard_surface name="SR" type="surfaceshader">
+    <input name="base_color" type="color3" nodename="c" />
+    <input name="specular_roughness" type="float" nodename="r" />
+  </standard_surface>
+  <surfacematerial name="M" type="material">
+    <input name="surfaceshader" type="surfaceshader" nodename="SR" />
+  </surfacematerial>
+</materialx>''')
+    stage = Usd.Stage.Open(mtlx.document_layer(mtlx.read_document(tmp_path / "g.mtlx")))
+    shader = UsdShade.Shader(stage.GetPrimAtPath("/MaterialX/Materials/M/SR"))
+    evaluator = GraphEvaluator(Usd.TimeCode.Default())
+    spaces = {name: evaluator.input_value(shader, name).channels[0].terms[0][0][1].space
+              for name in ("base_color", "specular_roughness")}
+    assert spaces == {"base_color": "sRGB", "specular_roughness": "raw"}
+
+
+def test_an_unreadable_normal_map_leaves_the_normal_unperturbed(tmp_path):
+    value = _graph_value(tmp_path, NODES["normalmap"][0], "vector3")
+    key = value.channels[0].terms[0][0][1]
+    default = np.asarray(key.default[:3])
+    np.testing.assert_allclose([c.bias + sum(w * default[t[2]] for t, w in c.terms)
+                                for c in value.channels], [0.0, 0.0, 1.0], atol=1e-12)
+
+
+def test_array_inputs_translate_and_a_texture_without_a_slot_is_named(tmp_path):
+    """A `color3array` input (a token in USD) translates without a problem; a textured
+    `coat_color` (no per-point slot) is named in a warning and keeps its default."""
+    Image.fromarray(TEXELS).save(tmp_path / "t.png")
+    (tmp_path / "looks.mtlx").write_text('''<?xml version="1.0"?>
+<materialx version="1.39">
+  <image name="c" type="color3"><input name="file" type="filename" value="t.png" /></image>
+  <standard_surface name="SR" type="surfaceshader">
+    <input name="base_color" type="color3" nodename="c" />
+    <input name="coat_color" type="color3" nodename="c" />
+  </standard_surface>
+  <surfacematerial name="M" type="material">
+    <input name="surfaceshader" type="surfaceshader" nodename="SR" />
+  </surfacematerial>
+  <nodedef name="ND_palette" node="palette">
+    <input name="colors" type="color3array" value="0.1, 0.2, 0.3, 0.4, 0.5, 0.6" />
+    <output name="out" type="color3" />
+  </nodedef>
+</materialx>''')
+    problems = []
+    mtlx.document_layer(mtlx.read_document(tmp_path / "looks.mtlx"), problems=problems)
+    assert problems == []
+    stage = write_stage(tmp_path, "s", '''
+        def Material "Tex" (prepend references = @./looks.mtlx@</MaterialX/Materials/M>)
+        {
+        }''', quad("Quad", "Tex") + sun() + CAMERA)
+    scene, warnings = load_stage(stage)
+    assert any("'coat_color' is textured but has no per-point slot" in w for w in warnings)
+    record = next(r for r in scene.materials if r.name == "/World/Looks/Tex")
+    assert record.textures is not None and record.textures.textures("diffuseColor")

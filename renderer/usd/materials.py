@@ -334,17 +334,22 @@ class MaterialCollector:
         """`_surface` of a MaterialX surface shader: its node graphs reduced
         (`renderer.usd.mtlx_graphs`); with an image among them, the material renders with
         its textures through the UsdPreviewSurface slots (`renderer.usd.mtlx_textures`)."""
+        connected = mtlx_textures.connected_inputs(shader)
         graphs = mtlx_textures.graph_values(shader, self.graphs, self.log)
         values = {}
         for name, default in module.DEFAULTS.items():
             value = graphs.get(name)
-            if value is None:
+            if name in connected and (value is None or not value.constant):
+                values[name] = default  # a graph that did not reduce (warned) or a texture
+            elif value is None:
                 values[name] = self._input_value(shader, name, default)
-            elif value.constant:
-                numbers = value.numbers()
-                values[name] = float(numbers[0]) if np.size(default) == 1 else numbers
             else:
-                values[name] = default
+                numbers = mtlx_graphs.resized(value, np.size(default)).numbers()
+                values[name] = float(numbers[0]) if np.size(default) == 1 else numbers
+        per_point = {n for names in mtlx_textures.SLOT_INPUTS[node].values() for n in names}
+        for name in sorted(n for n, v in graphs.items() if not v.constant and n not in per_point):
+            self.log.add(f"MaterialX input {name!r} is textured but has no per-point slot; "
+                         "its default is used", shader.GetPath())
         surface = module.to_brdf(values)
         preview_values, lookups = ({}, {}) if all(v.constant for v in graphs.values()) else (
             self._materialx_slots(shader, node, graphs, values))

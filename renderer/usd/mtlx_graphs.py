@@ -7,9 +7,9 @@ points.
 axis)`) or a channel of an image lookup (`("tex", TexKey, channel)`). Evaluating a graph
 on the host folds its constants and composes these functions; at the surface shader, a
 channel that reads one image channel becomes a `renderer.textures.TextureNode` with that
-`scale` and `bias`, and a channel that mixes several channels of one lookup (`luminance`, a
-`dot` of colours) reads a derived image whose texels are that mix, baked once (exact:
-bilinear filtering is linear). So the render kernel still compiles once per scene, and the
+`scale` and `bias`, and a channel that mixes several channels of one lookup (`luminance`)
+reads a derived image whose texels are that mix, baked once (exact: bilinear filtering is
+linear). So the render kernel still compiles once per scene, and the
 Mitsuba reference gets `bitmap` textures of the same texels.
 
 **Nodes** (by the nodedef's `node` name; defaults and types from MaterialX's standard
@@ -20,23 +20,26 @@ library, `common.mtlx.libraries()`):
 | `image`, `tiledimage` (its library graph) | a lookup: `file` (resolved by USD), `default`, `texcoord` (an affine uv), `uaddressmode`/`vaddressmode` (`periodic` → repeat, `clamp`, `mirror`, `constant` → black), the file input's colour space |
 | `texcoord`, `geompropvalue` (`vector2`) | the uv of primvar `st` (`st<k>` for index k), or of the named primvar |
 | `place2d`, `rotate2d` | through the library graph of `place2d` (pivot, scale, rotate, offset, operation order); `rotate2d` turns by `amount` degrees as MaterialX's GLSL does |
-| `constant`, `dot`, `convert`, `extract`, `separate2-4`, `combine2-4`, `swizzle` | channels moved, copied or padded (`convert` pads vectors with 0 and a colour's alpha with 1) |
+| `constant`, `dot`, `convert`, `extract`, `separate2-4`, `combine2-4` | channels moved, copied or padded (`convert` pads with 0, and a fourth channel with 1) |
 | `add`, `subtract`, `invert` | affine |
 | `multiply`, `divide`, `mix` | affine where one factor (`mix`'s weight, or `fg - bg`) is a constant |
 | `luminance` | the weighted sum of the colour's channels (`lumacoeffs`) in every colour channel |
-| `normalmap` | the tangent-space normal `(2 scale (x - 1/2), 2 scale (y - 1/2), 2 z - 1)` (normalised by the renderer) |
-| `clamp`, `power`, `min`, `max`, `ifgreater`, `ifgreatereq`, `ifequal`, `switch` | of constants (`switch`: of a constant `which`) |
+| `normalmap` | the tangent-space normal `(2 scale (x - 1/2), 2 scale (y - 1/2), 2 z - 1)` (normalised by the renderer); an image read with a black default defaults to the unperturbed normal, as MaterialX reads a zero vector |
+| `clamp`, `power`, `min`, `max`, `ifgreater`, `ifgreatereq`, `ifequal`, `switch` | of constants (`switch`: of a constant `which`, `in1` below 1, `in<k+1>` for `k ≤ which < k + 1`, 0 from 10 on) |
 | a node whose nodedef is implemented by a node graph | that graph, evaluated with the node's inputs |
 
-**Colour spaces.** A file input whose colour space (`colorSpace` metadata, from MaterialX's
-`colorspace` attribute) is `srgb_texture` (or `sRGB`) is decoded from sRGB; `lin_rec709`,
-`lin_srgb`, `raw`, `none` or none at all read the stored values. A constant input in
-`srgb_texture` is decoded the same way.
+**Colour spaces** (colour outputs only: MaterialX transforms `color3` and `color4` values,
+never a float or vector image such as a roughness or normal map). A file input whose colour
+space (`colorSpace` metadata, from MaterialX's `colorspace` attribute) is `srgb_texture` (or
+`sRGB`) is decoded from sRGB; `lin_rec709`, `lin_srgb`, `raw`, `none` or none at all read
+the stored values; any other space does not reduce. A constant colour in `srgb_texture` is
+decoded the same way.
 
 **What does not reduce** (a product of two textured values, a non-linear node of a texture,
-a texture coordinate used as a colour, a node MaterialX has no definition for) raises
-`Unsupported` naming the node; the material reader warns once per input and uses its
-default.
+a texture coordinate used as a colour, a node MaterialX has no definition for, a cycle, a
+chain deeper than `_MAX_DEPTH`, a value that is empty, not finite or not of its type)
+raises `Unsupported` naming the node; the material reader warns once per input and uses
+its default.
 """
 
 from __future__ import annotations
@@ -52,9 +55,9 @@ from common import mtlx
 CHANNELS = {"float": 1, "integer": 1, "boolean": 1, "vector2": 2, "color3": 3, "vector3": 3,
             "color4": 4, "vector4": 4}
 ADDRESS_MODES = {"periodic": "repeat", "clamp": "clamp", "mirror": "mirror", "constant": "black"}
-SRGB_SPACES = ("srgb_texture", "srgb", "g22_rec709")
+SRGB_SPACES = ("srgb_texture", "srgb")
 RAW_SPACES = ("", "lin_rec709", "lin_srgb", "raw", "none", "linear")
-_MAX_DEPTH = 256
+_MAX_DEPTH = 64
 
 
 class Unsupported(Exception):
@@ -200,7 +203,10 @@ _CHANNEL_LETTERS = {"r": 0, "g": 1, "b": 2, "a": 3, "x": 0, "y": 1, "z": 2, "w":
 
 class _Inputs:
     """A node's inputs as the evaluator sees them, wherever the node lives (a UsdShade
-    shader or a node of a library graph)."""
+    shader or a node of a library graph); `out_type` is the MaterialX type of the output
+    being evaluated."""
+
+    out_type: str = ""
 
     def value(self, name: str) -> Value: ...
 
@@ -216,6 +222,7 @@ class GraphEvaluator:
     def __init__(self, time):
         self.time = time
         self._cache: dict[tuple[str, str], Value] = {}
+        self._active: set[tuple[str, str]] = set()
 
     # -- entry points --------------------------------------------------------------------------
     def input_value(self, shader: UsdShade.Shader, name: str) -> Value | None:
@@ -229,8 +236,14 @@ class GraphEvaluator:
 
     def output(self, shader: UsdShade.Shader, output: str, depth: int) -> Value:
         key = (str(shader.GetPath()), output)
+        if key in self._active:
+            raise Unsupported(f"a cycle through {shader.GetPath()}")
         if key not in self._cache:
-            self._cache[key] = self._evaluate_usd(shader, output, depth)
+            self._active.add(key)
+            try:
+                self._cache[key] = self._evaluate_usd(shader, output, depth)
+            finally:
+                self._active.discard(key)
         return self._cache[key]
 
     # -- nodes of the stage --------------------------------------------------------------------
@@ -252,6 +265,7 @@ class GraphEvaluator:
         out_type = out.getType() if out is not None else nodedef.getType()
         count = CHANNELS.get(out_type)
         rule = getattr(self, f"_op_{category}", None)
+        inputs.out_type = out_type
         if rule is not None and count is not None:
             return rule(inputs, count, output)
         if category in _FOLDED and count is not None:
@@ -261,7 +275,12 @@ class GraphEvaluator:
                 raise Unsupported(f"{label} of a textured value")
             numbers = {n: v.numbers() if len(v.channels) > 1 else v.numbers()[0]
                        for n, v in values.items()}
-            return resized(constant(_FOLDED[category](numbers)), count)
+            if "in1" not in numbers and "value1" in numbers:  # the boolean comparisons
+                numbers.update(in1=1.0, in2=0.0)
+            try:
+                return resized(constant(_FOLDED[category](numbers)), count)
+            except (KeyError, ValueError) as exc:
+                raise Unsupported(f"{label}: {exc}") from None
         implementation = nodedef.getImplementation()
         if implementation is not None and implementation.isA(mtlx.mx.NodeGraph):
             return _GraphScope(self, implementation, inputs, depth).output(output or "out")
@@ -275,7 +294,13 @@ class GraphEvaluator:
         return resized(x.value("in"), n)
 
     def _op_convert(self, x, n, _):
-        return resized(x.value("in"), n, pad=1.0 if n == 4 else 0.0)
+        value = x.value("in")
+        if len(value.channels) == 1 or len(value.channels) >= n:
+            return resized(value, n)
+        pad = [Affine()] * (n - len(value.channels))
+        if n == 4:  # an alpha or w channel
+            pad[-1] = Affine(1.0)
+        return Value(value.channels + tuple(pad))
 
     def _op_add(self, x, n, _):
         return resized(add(x.value("in1"), x.value("in2")), n)
@@ -294,13 +319,13 @@ class GraphEvaluator:
 
     def _op_mix(self, x, n, _):
         fg, bg, weight = x.value("fg"), x.value("bg"), x.value("mix")
-        difference = subtract(fg, bg)
-        if weight.constant:
-            return resized(add(bg, multiply(difference, weight)), n)
-        return resized(add(bg, multiply(difference, weight, "mix")), n)
+        return resized(add(bg, multiply(subtract(fg, bg), weight, "mix")), n)
 
     def _op_luminance(self, x, n, _):
-        colour, coefficients = x.value("in"), x.value("lumacoeffs").numbers()
+        colour, weights = x.value("in"), x.value("lumacoeffs")
+        if not weights.constant:
+            raise Unsupported("luminance with textured lumacoeffs")
+        coefficients = weights.numbers()
         total = Affine()
         for channel, k in zip(colour.channels[:3], coefficients, strict=False):
             total = total + channel.scaled(float(k))
@@ -333,21 +358,12 @@ class GraphEvaluator:
 
     _op_combine2 = _op_combine3 = _op_combine4 = _combine
 
-    def _op_swizzle(self, x, n, _):
-        channels = x.value("in").channels
-        out = []
-        for letter in x.string("channels")[:n] or "x":
-            if letter in "01":
-                out.append(Affine(float(letter)))
-            else:
-                out.append(channels[min(_CHANNEL_LETTERS.get(letter, 0), len(channels) - 1)])
-        return resized(Value(tuple(out)), n)
-
     def _op_switch(self, x, n, _):
         which = x.value("which")
         if not which.constant:
             raise Unsupported("switch on a textured value")
-        return resized(x.value(f"in{int(which.numbers()[0]) + 1}"), n)
+        k = int(np.floor(which.numbers()[0]))  # in1 below 1, in10 up to 10, 0 beyond
+        return resized(x.value(f"in{max(k, 0) + 1}"), n) if k < 10 else constant(np.zeros(n))
 
     def _op_texcoord(self, x, n, _):
         index = int(x.value("index").numbers()[0])
@@ -372,7 +388,7 @@ class GraphEvaluator:
         if not scale.constant:
             raise Unsupported("normalmap with a textured scale")
         sx, sy = np.resize(scale.numbers(), 2)
-        c = resized(value, 3).channels
+        c = tuple(_unit_normal_default(ch) for ch in resized(value, 3).channels)
         return Value((c[0].scaled(2 * sx) + Affine(-sx), c[1].scaled(2 * sy) + Affine(-sy),
                       c[2].scaled(2.0) + Affine(-1.0)), tangent_normal=True)
 
@@ -380,7 +396,7 @@ class GraphEvaluator:
         return self._image(x, n)
 
     def _image(self, x, n):
-        uv = x.value("texcoord")
+        uv = resized(x.value("texcoord"), 2)
         primvars = {t[1] for c in uv.channels for t, _ in c.terms}
         if any(t[0] != "uv" for c in uv.channels for t, _ in c.terms) or len(primvars) > 1:
             raise Unsupported("image texcoord that is not an affine map of one uv set")
@@ -389,7 +405,7 @@ class GraphEvaluator:
         for c in uv.channels[:2]:
             w = dict(c.terms)
             rows.append((w.get(("uv", primvar, 0), 0.0), w.get(("uv", primvar, 1), 0.0), c.bias))
-        space = x.colorspace("file").lower()
+        space = x.colorspace("file").lower() if x.out_type.startswith("color") else "raw"
         if space in SRGB_SPACES:
             space = "sRGB"
         elif space in RAW_SPACES:
@@ -406,6 +422,18 @@ class GraphEvaluator:
         return Value(tuple(Affine(0.0, ((("tex", key, k), 1.0),)) for k in range(n)))
 
 
+def _unit_normal_default(channel: Affine) -> Affine:
+    """`channel` with the image lookups it reads defaulting to `(1/2, 1/2, 1)` where their
+    default is black: `normalmap` reads a zero vector as the unperturbed normal."""
+    terms = []
+    for term, weight in channel.terms:
+        if term[0] == "tex" and not any(term[1].default[:3]):
+            term = ("tex", dataclasses.replace(term[1], default=(0.5, 0.5, 1.0,
+                                                                 term[1].default[3])), term[2])
+        terms.append((term, weight))
+    return _affine(channel.bias, dict(terms))
+
+
 def _default(nodedef, name: str) -> Value | None:
     """The nodedef's declared default of input `name` (None when it declares none)."""
     declared = nodedef.getActiveInput(name)
@@ -418,9 +446,14 @@ def _default(nodedef, name: str) -> Value | None:
 
 
 def _parsed(mx_type: str, value, space: str = "") -> Value:
-    if isinstance(value, str):
-        value = mtlx.parse_value(mx_type, value)
-    numbers = np.asarray(value, np.float64).reshape(-1)
+    try:
+        if isinstance(value, str):
+            value = mtlx.parse_value(mx_type, value)
+        numbers = np.array(value, np.float64).reshape(-1)
+    except (TypeError, ValueError) as exc:
+        raise Unsupported(f"a {mx_type} value {value!r}: {exc}") from None
+    if numbers.size == 0 or not np.isfinite(numbers).all():
+        raise Unsupported(f"a {mx_type} value {value!r} that is empty or not finite")
     if space.lower() in SRGB_SPACES and mx_type.startswith("color"):
         numbers[:3] = srgb_to_linear(numbers[:3])
     return constant(numbers)
@@ -449,8 +482,8 @@ class _UsdInputs(_Inputs):
             raw = attr.Get(self.evaluator.time)
             if isinstance(raw, Sdf.AssetPath):
                 raise Unsupported(f"input {name} is a file")
-            return _parsed(declared.getType(), np.asarray(raw, np.float64),
-                           attr.GetColorSpace() or "")
+            return _parsed(declared.getType(), raw if isinstance(raw, str) else list(
+                np.ravel(np.asarray(raw, dtype=object))), attr.GetColorSpace() or "")
         default = _default(self.nodedef, name)
         if default is None:
             raise Unsupported(f"input {name} of {self.nodedef.getNodeString()} has no value")

@@ -62,7 +62,7 @@ def graph_values(shader, evaluator: GraphEvaluator, log) -> dict[str, Value]:
     for name in connected_inputs(shader):
         try:
             out[name] = evaluator.input_value(shader, name)
-        except (Unsupported, KeyError) as exc:
+        except (Unsupported, KeyError, RecursionError) as exc:
             log.add(f"MaterialX input {name!r}: {exc}; its default is used", shader.GetPath())
     return out
 
