@@ -43,6 +43,13 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 LOAD_LIMIT = 1.0
 """A 1-minute load average above this before a run makes its figures suspect."""
+RESULTS = ROOT / "benchmarks" / "results"
+"""Where the suite writes one results file per commit (`suite.py`, `report.py`)."""
+
+
+def now_utc() -> str:
+    """The time now, UTC, ISO 8601 to the second."""
+    return datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")
 SPREAD_LIMIT = 0.2
 """A repeated figure whose `(max - min) / median` exceeds this is flagged."""
 REPEATS = 3
@@ -185,8 +192,7 @@ class Conditions:
     def start(cls) -> Conditions:
         """Read the load average now; warn on stderr when it exceeds `LOAD_LIMIT`."""
         load = load_average()
-        now = datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")
-        conditions = cls(load, time.perf_counter(), now)
+        conditions = cls(load, time.perf_counter(), now_utc())
         if load[0] > LOAD_LIMIT:
             conditions.warn(f"load average {load[0]:.2f} before the run exceeds "
                             f"{LOAD_LIMIT:g} on {cpu_count()} CPUs: the timings are "

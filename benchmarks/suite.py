@@ -27,18 +27,15 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import datetime
 import json
 import subprocess
 import sys
 import time
 from pathlib import Path
 
-from conditions import ROOT, git_commit, load_average
+from conditions import LOAD_LIMIT, RESULTS, ROOT, git_commit, load_average, now_utc
 
 from common.atomic import atomic_path
-
-RESULTS = ROOT / "benchmarks" / "results"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -73,10 +70,6 @@ SUITE = (
 )
 
 
-def now_utc() -> str:
-    return datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")
-
-
 def run_entry(entry: Entry, quick: bool, timeout_s: float) -> dict:
     """Run one benchmark; its record for the results file (never raises for its failure)."""
     argv = entry.argv(quick)
@@ -108,12 +101,13 @@ def run_entry(entry: Entry, quick: bool, timeout_s: float) -> dict:
 
 def settle(max_wait_s: float, *, load=load_average, sleep=time.sleep,
            clock=time.monotonic, poll_s: float = 5.0) -> float:
-    """Wait until the 1-minute load average is at most 1, or `max_wait_s` have passed; the
+    """Wait until the 1-minute load average is at most `LOAD_LIMIT` (1), or `max_wait_s` have
+    passed; the
     seconds waited. The benchmark before keeps both CPUs busy, and its load decays with the
     average's one-minute time constant (from 2 to 1 in about 42 s): without the wait every
     benchmark after the first would start on a machine its own suite loaded."""
     start = clock()
-    while load()[0] > 1.0 and clock() - start < max_wait_s:
+    while load()[0] > LOAD_LIMIT and clock() - start < max_wait_s:
         sleep(poll_s)
     return round(clock() - start, 1)
 

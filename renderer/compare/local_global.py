@@ -27,7 +27,7 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Callable, Mapping, Sequence
 
-from renderer.compare.paired import GLOBAL_MODE, PairedRenders
+from renderer.compare.paired import GLOBAL_MODE, PairedRenders, rounds
 from renderer.compare.regions import PixelRegions
 from renderer.compare.selection import ErrorSettings
 from renderer.statistics.errors import Decision, RelativeError, Share, missed_share
@@ -113,8 +113,9 @@ def local_against_global(
     local = [m for m in modes if m != GLOBAL_MODE]
     spp = renders.spp_per_batch
     out: dict[str, LocalAgainstGlobal] = {}
-    count = batches
-    while local:
+    for count in rounds(batches, max_batches):
+        if not local:
+            break
         say(f"local against global: {count} batches ({count * spp} spp)")
         renders.prefetch([(m, "truth", {}, count) for m in [GLOBAL_MODE, *local]])
         global_ = renders.batches(GLOBAL_MODE, "truth", {}, count)
@@ -123,9 +124,6 @@ def local_against_global(
                               regions, settings, count * spp)
         local = [m for m in local
                  if any(p.decision is Decision.undecided for p in out[m].parts())]
-        if count + batches > max_batches:
-            break
-        count += batches
     return {m: out[m] for m in modes if m in out}
 
 

@@ -44,6 +44,17 @@ COMPARISON_MODES = ("opengl", "direct", "direct+shadows", GLOBAL_MODE)
 `direct+shadows` is `direct` with shadow rays."""
 
 
+def rounds(batches: int, max_batches: int):
+    """The batch counts of adaptive rounds: `batches`, `2 batches`, ... up to `max_batches`
+    (the first round always comes); the caller stops early once nothing is undecided."""
+    count = batches
+    while True:
+        yield count
+        if count + batches > max_batches:
+            return
+        count += batches
+
+
 def batch_seed(seed: int, batch: int) -> int:
     """The render seed of batch `batch` of a comparison seeded `seed`."""
     return seed + 1009 * batch

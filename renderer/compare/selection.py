@@ -34,7 +34,7 @@ import numpy as np
 
 from brdf import AbstractBRDF, get_model
 from common.message_enum import MessageEnum
-from renderer.compare.paired import GLOBAL_MODE, PairedRenders
+from renderer.compare.paired import GLOBAL_MODE, PairedRenders, rounds
 from renderer.compare.regions import PixelRegions
 from renderer.statistics.errors import Decision, RelativeError, pair_gain, relative_error
 
@@ -159,8 +159,7 @@ def select_materials(
     say = progress or (lambda _label: None)
     spp = renders.spp_per_batch
     state: dict = {}
-    count = batches
-    while True:
+    for count in rounds(batches, max_batches):
         say(f"selection: {count} batches ({count * spp} spp)")
         truth = renders.batches(mode, "truth", {}, count)
 
@@ -187,9 +186,8 @@ def select_materials(
                                                  regions.image, settings, count * spp)
         pending = any(_walk(material, models, ranked, state, stale)[1]
                       for material, models in candidates.items())
-        if not pending or count + batches > max_batches:
+        if not pending:
             break
-        count += batches
     return {material: choice(material, [state[(material, m)] for m in ranked
                                         if (material, m) in state])
             for material in candidates}
