@@ -363,11 +363,13 @@ def Mesh "t{i}" (prepend apiSchemas = ["MaterialBindingAPI"])
     expected = open_pbr.to_brdf({"base_color": (0.9, 0.6, 0.3), "base_metalness": 1.0,
                                  "specular_roughness": 0.4}).model
     np.testing.assert_allclose(f(gold.model.fresnel(MU)), f(expected.fresnel(MU)), rtol=1e-6)
-    # The variant's material, its texture-driven input warned (default base_color used).
+    # The variant's material is textured; its image file is missing, so the image node's
+    # default (black) applies, as MaterialX reads it, and the file is named.
     wood = by_name["/Board/Rook/Look"]
     assert wood.source == "mtlx:standard_surface"
-    np.testing.assert_allclose(f(lobes(wood.model)[0].albedo), 0.8, rtol=1e-6)
-    assert any("textures" in w and "base_color" in w and "/Board/Rook/Look" in w for w in warnings)
+    assert wood.textures is not None and wood.textures.textures("diffuseColor")
+    np.testing.assert_allclose(f(lobes(wood.model)[0].albedo), 0.0, atol=1e-7)
+    assert any("wood.png" in w and "fallback" in w and "/Board/Rook/Look" in w for w in warnings)
     plastic = by_name["/MaterialX/Materials/M_plastic"]
     assert plastic.source == "mtlx:UsdPreviewSurface"
     np.testing.assert_allclose(f(lobes(plastic.model)[0].albedo), [0.1, 0.2, 0.8], rtol=1e-6)
