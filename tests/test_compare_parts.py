@@ -161,3 +161,20 @@ def test_a_black_material_is_kept_and_named(tmp_path):
                             FitSettings(count=500, starts=1))
     assert records[0].name in outcome.skipped and "black" in outcome.skipped[records[0].name]
     assert set(outcome.fits) == {records[1].name} and not outcome.failed
+
+
+def test_a_material_out_of_view_says_it_was_judged_by_the_image():
+    from renderer.compare.report import _selection_html
+    error = {"value": 0.02, "lower": 0.0, "upper": 0.04}
+    selection = {"mode": "path", "tolerance": 0.05, "error": "pixel", "confidence": 0.95,
+                 "materials": {
+                     "/Looks/Gold": {"model": "lambert", "status": "decided", "candidates": [
+                         {"model": "lambert", "decision": "good", "image": error,
+                          "region": None, "spp": 32, "pair_gain": 68.7}]},
+                     "/Looks/Copper": {"model": "ggx", "status": "decided", "candidates": [
+                         {"model": "ggx", "decision": "good", "image": error,
+                          "region": error, "spp": 32, "pair_gain": 5e4}]}}}
+    table = _selection_html(selection, "Model selection")
+    gold, copper = table.split("/Looks/Gold")[1].split("/Looks/Copper")
+    assert "not in view: judged by its effect on the image" in gold
+    assert "not in view" not in copper and "0.02 [0, 0.04]" in copper

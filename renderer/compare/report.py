@@ -74,6 +74,12 @@ def _interval(e: dict | None) -> str:
     return f"{_fmt(e['value'])} [{_fmt(e['lower'])}, {_fmt(e['upper'])}]"
 
 
+def _region(e: dict | None) -> str:
+    """A candidate's error on its material's own pixels; a material with none (out of view,
+    or hidden) is judged by the image alone, and the cell says so."""
+    return _interval(e) if e else "not in view: judged by its effect on the image"
+
+
 def pareto_front(points: list[tuple[float, float]]) -> list[int]:
     """Indices of the points `(cost, error)` that no other point beats in both."""
     return [i for i, (c, e) in enumerate(points)
@@ -134,7 +140,7 @@ def _selection_html(sel: dict, title: str) -> str:
                     (_fmt(material), f"<b>{_fmt(c['model'])}</b>", _fmt(c["status"]))] if k == 0 else []
             body = (["<td colspan=6>no candidate</td>"] if cand is None else
                     [f"<td>{v}</td>" for v in (_fmt(cand["model"]), _fmt(cand["decision"]),
-                                               _interval(cand["image"]), _interval(cand["region"]),
+                                               _interval(cand["image"]), _region(cand["region"]),
                                                _fmt(cand["spp"]), _fmt(cand["pair_gain"]))])
             rows.append(head + body)
     return _table(f"{title} ({sel['mode']}, tolerance {_fmt(sel['tolerance'])} on E weighted "
