@@ -468,3 +468,62 @@ def test_array_inputs_translate_and_a_texture_without_a_slot_is_named(tmp_path):
     assert any("'coat_color' is textured but has no per-point slot" in w for w in warnings)
     record = next(r for r in scene.materials if r.name == "/World/Looks/Tex")
     assert record.textures is not None and record.textures.textures("diffuseColor")
+
+
+@pytest.mark.parametrize(("nodes", "expected"), [
+    (IMAGE + '<power name="res" type="color3"><input name="in1" type="color3" nodename="img" />'
+     '<input name="in2" type="float" value="2" /></power>', [r ** 2, g ** 2, b ** 2]),
+    (IMAGE + '<multiply name="m" type="color3"><input name="in1" type="color3" nodename="img" />'
+     '<input name="in2" type="float" value="3" /></multiply><subtract name="s" type="color3">'
+     '<input name="in1" type="color3" nodename="m" /><input name="in2" type="float" '
+     'value="1" /></subtract><clamp name="res" type="color3"><input name="in" type="color3" '
+     'nodename="s" /></clamp>', [0.0, 0.5, 1.0]),
+    (IMAGE_F + '<ifgreater name="res" type="color3"><input name="value1" type="float" '
+     'nodename="imgf" /><input name="value2" type="float" value="0.1" /><input name="in1" '
+     'type="color3" value="1, 1, 1" /><input name="in2" type="color3" value="0, 0, 0" />'
+     '</ifgreater>', [1.0, 1.0, 1.0]),
+])
+def test_a_non_linear_node_of_one_image_reads_a_baked_image(tmp_path, nodes, expected):
+    """`power`, `clamp` and `ifgreater` of an image: each channel reads a derived image whose
+    texels are the node of the image's texels (here the one texel `TEXEL`)."""
+    from renderer.usd.mtlx_graphs import bake
+
+    value = _graph_value(tmp_path, nodes, "color3")
+    got = []
+    for channel in value.channels:
+        (term, weight), = channel.terms
+        assert term[0] == "tex" and term[1].recipe and term[2] == 0
+        texel = bake(TEXEL.reshape(1, 1, 4), term[1].recipe)[0, 0]
+        got.append(channel.bias + weight * texel[0])
+    np.testing.assert_allclose(got, expected, rtol=1e-6, atol=1e-12)
+
+
+def test_a_baked_image_is_what_the_scene_textures_hold(tmp_path):
+    """A `standard_surface` whose `base_color` is `power(image, 2)`: the scene's texture
+    node of `diffuseColor` reads an image whose texels are the file's squared."""
+    Image.fromarray(TEXELS).save(tmp_path / "checker.png")
+    (tmp_path / "looks.mtlx").write_text(f'''<?xml version="1.0"?>
+<materialx version="1.39">
+  {IMAGE.replace("t.png", "checker.png")}
+  <power name="p" type="color3"><input name="in1" type="color3" nodename="img" />
+    <input name="in2" type="float" value="2" /></power>
+  <standard_surface name="SR" type="surfaceshader">
+    <input name="base_color" type="color3" nodename="p" />
+  </standard_surface>
+  <surfacematerial name="M" type="material">
+    <input name="surfaceshader" type="surfaceshader" nodename="SR" />
+  </surfacematerial>
+</materialx>''')
+    stage = write_stage(tmp_path, "s", '''
+        def Material "Tex" (prepend references = @./looks.mtlx@</MaterialX/Materials/M>)
+        {
+        }''', quad("Quad", "Tex") + sun() + CAMERA)
+    scene, warnings = load_stage(stage)
+    record = next(r for r in scene.materials if r.name == "/World/Looks/Tex")
+    linear = TEXELS / 255.0  # a PNG without a colour space reads as stored (raw)
+    for k in range(3):
+        position, channel = record.textures.sources[k]
+        node = scene.textures.nodes[record.textures.nodes[position]]
+        texels = scene.textures.images[node.image][..., channel] * node.scale[channel] \
+            + node.bias[channel]
+        np.testing.assert_allclose(texels, linear[..., k] ** 2, rtol=1e-5, err_msg=str(k))

@@ -25,7 +25,8 @@ library, `common.mtlx.libraries()`):
 | `multiply`, `divide`, `mix` | affine where one factor (`mix`'s weight, or `fg - bg`) is a constant |
 | `luminance` | the weighted sum of the colour's channels (`lumacoeffs`) in every colour channel |
 | `normalmap` | the tangent-space normal `(2 scale (x - 1/2), 2 scale (y - 1/2), 2 z - 1)` (normalised by the renderer); an image read with a black default defaults to the unperturbed normal, as MaterialX reads a zero vector |
-| `clamp`, `power`, `min`, `max`, `ifgreater`, `ifgreatereq`, `ifequal`, `switch` | of constants (`switch`: of a constant `which`, `in1` below 1, `in<k+1>` for `k ≤ which < k + 1`, 0 from 10 on) |
+| `clamp`, `power`, `min`, `max`, `ifgreater`, `ifgreatereq`, `ifequal` | of constants; of one image lookup (with constants), baked per texel into a derived image (`bake`: exact at the texel centres, the filter blending the node's values between them) |
+| `switch` | of a constant `which` (`in1` below 1, `in<k+1>` for `k ≤ which < k + 1`, 0 from 10 on) |
 | a node whose nodedef is implemented by a node graph | that graph, evaluated with the node's inputs |
 
 **Colour spaces** (colour outputs only: MaterialX transforms `color3` and `color4` values,
@@ -35,8 +36,8 @@ space (`colorSpace` metadata, from MaterialX's `colorspace` attribute) is `srgb_
 the stored values; any other space does not reduce. A constant colour in `srgb_texture` is
 decoded the same way.
 
-**What does not reduce** (a product of two textured values, a non-linear node of a texture,
-a texture coordinate used as a colour, a node MaterialX has no definition for, a cycle, a
+**What does not reduce** (a product of two textured values, a non-linear node of several
+images or of texture coordinates, a texture coordinate used as a colour, a node MaterialX has no definition for, a cycle, a
 chain deeper than `_MAX_DEPTH`, a value that is empty, not finite or not of its type)
 raises `Unsupported` naming the node; the material reader warns once per input and uses
 its default.
@@ -68,7 +69,11 @@ class Unsupported(Exception):
 class TexKey:
     """One image lookup: its file, colour space (`raw` or `sRGB`), wrap modes (two of
     `renderer.textures.WRAPS`), uv map `uv` (`((a, b, c), (d, e, f))`: `s' = a s + b t + c`)
-    of primvar `primvar`, and `default` (RGBA) where the file cannot be read."""
+    of primvar `primvar`, and `default` (RGBA) where the file cannot be read.
+
+    `recipe`: for a non-linear node of one lookup, the steps (`bake`) that make a derived
+    image of the file's texels, whose first channel the lookup reads; `()`: the file
+    itself."""
 
     file: str
     space: str
@@ -76,6 +81,7 @@ class TexKey:
     uv: tuple[tuple[float, float, float], tuple[float, float, float]]
     primvar: str
     default: tuple[float, float, float, float]
+    recipe: tuple = ()
 
 
 @dataclasses.dataclass(frozen=True)
@@ -197,7 +203,68 @@ _FOLDED = {
     "ifgreatereq": lambda v: np.where(v["value1"] >= v["value2"], v["in1"], v["in2"]),
     "ifequal": lambda v: np.where(v["value1"] == v["value2"], v["in1"], v["in2"]),
 }
-"""Nodes evaluated only when every input is a constant: `inputs -> numbers`."""
+"""Non-linear nodes: `inputs -> numbers`, of constants, or per texel (`bake`) where their
+inputs read one image lookup."""
+
+
+def _fold(category: str, numbers: dict):
+    """`_FOLDED[category]` of `numbers` (arrays that broadcast); the boolean comparisons,
+    which have no `in1`/`in2`, give 1 or 0."""
+    if "in1" not in numbers and "value1" in numbers:
+        numbers = {**numbers, "in1": 1.0, "in2": 0.0}
+    return _FOLDED[category](numbers)
+
+
+def _baked(category: str, values: dict, count: int, label: str) -> Value:
+    """A non-linear node whose textured inputs all read one image lookup: each output
+    channel reads a derived image of that lookup, the node evaluated at every texel
+    (`bake`). Exact at the texel centres; between them the bilinear filter blends the
+    node's values, where the node of the filtered texels would be exact."""
+    keys = {t[1] for v in values.values() for c in v.channels for t, _ in c.terms}
+    if any(t[0] != "tex" for v in values.values() for c in v.channels for t, _ in c.terms) \
+            or len(keys) != 1:
+        raise Unsupported(f"{label} of values that are not of one image")
+    key = keys.pop()
+    encoded = tuple((name, tuple(_encode(c) for c in v.channels))
+                    for name, v in sorted(values.items()))
+    channels = []
+    for k in range(count):
+        recipe = key.recipe + ((category, k, encoded),)
+        try:
+            default = bake(np.asarray(key.default, np.float64).reshape(1, 1, 4), recipe[-1:])
+        except (KeyError, ValueError) as exc:
+            raise Unsupported(f"{label}: {exc}") from None
+        derived = dataclasses.replace(key, recipe=recipe,
+                                      default=tuple(float(x) for x in default[0, 0]))
+        channels.append(Affine(0.0, ((("tex", derived, 0), 1.0),)))
+    return Value(tuple(channels))
+
+
+def _encode(channel: Affine) -> tuple:
+    """A channel of one lookup as `(bias, weights of the lookup's four channels)`."""
+    weights = [0.0] * 4
+    for (_, _, c), w in channel.terms:
+        weights[c] += w
+    return channel.bias, tuple(weights)
+
+
+def bake(texels: np.ndarray, recipe: tuple) -> np.ndarray:
+    """The derived image `(H, W, 4)` of `texels (H, W, 4)` after the steps of `recipe`
+    (`TexKey.recipe`): each step evaluates a `_FOLDED` node at every texel, from inputs
+    that are affine in the texels of the step before, and keeps output channel `k` in the
+    first channel (the others 0)."""
+    for category, k, inputs in recipe:
+        numbers = {}
+        for name, channels in inputs:
+            numbers[name] = np.stack([bias + texels @ np.asarray(w, texels.dtype)
+                                      for bias, w in channels], axis=-1)
+        out = np.asarray(_fold(category, numbers), np.float64)
+        out = np.broadcast_to(out, texels.shape[:2] + out.shape[2:]) if out.ndim >= 2 else \
+            np.full(texels.shape[:2] + (1,), float(out))
+        derived = np.zeros(texels.shape, np.float64)
+        derived[..., 0] = out[..., min(k, out.shape[-1] - 1)]
+        texels = derived.astype(texels.dtype)
+    return texels
 _CHANNEL_LETTERS = {"r": 0, "g": 1, "b": 2, "a": 3, "x": 0, "y": 1, "z": 2, "w": 3}
 
 
@@ -272,13 +339,11 @@ class GraphEvaluator:
             names = [i.getName() for i in nodedef.getActiveInputs()]
             values = {n: inputs.value(n) for n in names}
             if not all(v.constant for v in values.values()):
-                raise Unsupported(f"{label} of a textured value")
+                return _baked(category, values, count, label)
             numbers = {n: v.numbers() if len(v.channels) > 1 else v.numbers()[0]
                        for n, v in values.items()}
-            if "in1" not in numbers and "value1" in numbers:  # the boolean comparisons
-                numbers.update(in1=1.0, in2=0.0)
             try:
-                return resized(constant(_FOLDED[category](numbers)), count)
+                return resized(constant(_fold(category, numbers)), count)
             except (KeyError, ValueError) as exc:
                 raise Unsupported(f"{label}: {exc}") from None
         implementation = nodedef.getImplementation()

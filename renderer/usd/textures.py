@@ -31,6 +31,7 @@ from pxr import Ar, Sdf, UsdShade
 
 from renderer.textures import WRAPS, SceneTextures, TextureNode
 from renderer.textures.images import HELD_COPIES, TextureFileError, read_texture
+from renderer.usd.mtlx_graphs import bake
 
 OUTPUT_CHANNELS = {"r": (0,), "g": (1,), "b": (2,), "a": (3,), "rgb": (0, 1, 2)}
 """The channels of each `UsdUVTexture` output."""
@@ -199,7 +200,8 @@ class TextureReader:
         built: list[dict] = []
         placed = []
         for key, weights, bias in channels:
-            image, wrap = self._image_file(key.file, key.space, where)
+            image, _ = self._image_file(key.file, key.space, where)
+            image = self._recipe_image(image, key.recipe)
             used = [k for k, w in enumerate(weights) if w != 0.0]
             default = np.asarray(key.default)
             if len(used) == 1:
@@ -220,6 +222,17 @@ class TextureReader:
                 placed.append((len(built) - 1, c))
         indices = [self._lookup_node(node) for node in built]
         return [(indices[i], c) for i, c in placed]
+
+    def _recipe_image(self, image: int, recipe: tuple) -> int:
+        """The index of the image that `recipe` (`renderer.usd.mtlx_graphs.bake`) derives
+        from `image` (`image` itself for no recipe), baked once per image and recipe."""
+        if image < 0 or not recipe:
+            return image
+        key = (image, recipe)
+        if key not in self._derived:
+            self._derived[key] = len(self.images)
+            self.images.append(bake(self.images[image], recipe))
+        return self._derived[key]
 
     def _derived_image(self, image: int, weights) -> int:
         """The index of an image whose first channel is `Σ weights · image`'s channels."""
