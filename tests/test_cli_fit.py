@@ -50,6 +50,30 @@ def test_fit_command_writes_everything_and_reports_a_bad_file(tmp_path):
     json.loads(out.read_text())
 
 
+def test_fit_command_writes_the_materialx_surface_it_is_asked_for(tmp_path):
+    """`--mtlx-surface standard_surface`: the layer's MaterialX variant and the `.mtlx`
+    document hold Standard Surface only; a value that is not a surface is refused."""
+    from pxr import Usd
+
+    from common import mtlx
+
+    _write_lambert(tmp_path / "grey.npz", [0.4, 0.4, 0.4])
+    usd = tmp_path / "fitted.usda"
+    r = runner.invoke(app, ["fit", str(tmp_path / "grey.npz"), "--model", "lambert",
+                            "--starts", "1", "--usd", str(usd), "--no-progress",
+                            "--mtlx-surface", "standard_surface"])
+    assert r.exit_code == 0, r.output
+    stage = Usd.Stage.Open(str(usd))
+    prim = stage.GetPrimAtPath("/Materials/grey")
+    variants = prim.GetVariantSets().GetVariantSet("mtlxSurface")
+    assert variants.GetVariantNames() == ["standard_surface"]
+    doc = mtlx.read_document(usd.with_suffix(".mtlx"))
+    assert [n.getCategory() for n in doc.getNodes() if n.getType() == "surfaceshader"] == [
+        "standard_surface"]
+    r = runner.invoke(app, ["fit", str(tmp_path / "grey.npz"), "--mtlx-surface", "phong"])
+    assert r.exit_code == 2 and "--mtlx-surface" in plain_output(r)
+
+
 @pytest.mark.parametrize(("args", "option", "message"), [
     (["--model", "nonsense"], "--model", "unknown model"),
     (["--model", "ggx+ggx"], "--model", "repeats a lobe"),
