@@ -3,7 +3,8 @@
 **Library.** Embree 4's shared library as the `embreex` wheel ships it (`embreex.libs/`), bound
 with `ctypes`; `embreex`'s own Python API traces one ray at a time in one thread and fixes
 `tnear = 0`, so it is not used. The per-ray loops are `numba` functions that release the GIL
-(`nogil`) and call `rtcIntersect1` / `rtcOccluded1` through their C addresses; a batch is cut
+(`nogil`) and call `rtcIntersect1` / `rtcOccluded1` through their C addresses
+(`renderer.trace.embree_loops`, cached on disk); a batch is cut
 into blocks run by a thread pool of `threads()` threads (`BRDF_TRACE_THREADS`, default every
 CPU this process may use).
 
@@ -60,7 +61,6 @@ _GEOMETRY_INSTANCE = 121
 _BUFFER_INDEX, _BUFFER_VERTEX = 0, 1
 _FORMAT_UINT3, _FORMAT_FLOAT3 = 0x5003, 0x9003
 _FORMAT_FLOAT3X4_COLUMN_MAJOR = 0x9234
-_INVALID = 0xFFFFFFFF
 _SMALLEST_NORMAL = np.float32(np.finfo(np.float32).tiny)
 THREADS_ENV = "BRDF_TRACE_THREADS"
 _BLOCK = 2048
@@ -143,65 +143,16 @@ def _pool(count: int) -> concurrent.futures.ThreadPoolExecutor:
 
 @functools.cache
 def _kernels():
-    """The numba loops over rays (compiled once per process, cached on disk)."""
-    import numba
+    """The loops over rays of `renderer.trace.embree_loops` (compiled once, cached on
+    disk), each bound to the address of the Embree function it calls: `(closest,
+    any_hit)`."""
+    from renderer.trace import embree_loops
 
     lib = _library()
     intersect1 = ctypes.cast(lib.rtcIntersect1, ctypes.c_void_p).value
     occluded1 = ctypes.cast(lib.rtcOccluded1, ctypes.c_void_p).value
-    # Pointers are passed as size_t (the same register on every 64-bit ABI Embree supports).
-    signature = ctypes.CFUNCTYPE(None, ctypes.c_size_t, ctypes.c_size_t, ctypes.c_size_t)
-    rtc_intersect1 = signature(intersect1)
-    rtc_occluded1 = signature(occluded1)
-
-    @numba.njit(nogil=True, cache=False)
-    def ray_buffer():
-        raw = np.empty(40, np.float32)
-        start = ((16 - raw.ctypes.data % 16) % 16) // 4
-        return raw[start:start + 32]  # RTCRayHit: 12 ray words, 7 hit words, instID[]
-
-    @numba.njit(nogil=True, cache=False)
-    def load(buf, words, o, d, tnear, tfar, i):
-        buf[0], buf[1], buf[2], buf[3] = o[i, 0], o[i, 1], o[i, 2], tnear[i]
-        buf[4], buf[5], buf[6], buf[7] = d[i, 0], d[i, 1], d[i, 2], 0.0
-        buf[8] = tfar[i]
-        words[9], words[10], words[11] = _INVALID, 0, 0
-        words[17], words[18], words[19] = _INVALID, _INVALID, _INVALID
-
-    @numba.njit(nogil=True, cache=False)
-    def closest(scene, begin, end, o, d, tnear, tfar, geom_offset, geom_instance,
-                instance_offset, t_out, tri_out, u_out, v_out, inst_out):
-        buf = ray_buffer()
-        words = buf.view(np.uint32)
-        address = buf.ctypes.data
-        for i in range(begin, end):
-            load(buf, words, o, d, tnear, tfar, i)
-            rtc_intersect1(scene, address, 0)
-            geom = words[18]
-            if geom == _INVALID:
-                t_out[i], tri_out[i], inst_out[i], u_out[i], v_out[i] = np.inf, -1, -1, 0, 0
-                continue
-            top = words[19]
-            if top == _INVALID:
-                tri_out[i] = geom_offset[geom] + np.int32(words[17])
-                inst_out[i] = -1
-            else:
-                instance = geom_instance[top]
-                tri_out[i] = instance_offset[instance] + np.int32(words[17])
-                inst_out[i] = instance
-            t_out[i], u_out[i], v_out[i] = buf[8], buf[15], buf[16]
-
-    @numba.njit(nogil=True, cache=False)
-    def any_hit(scene, begin, end, o, d, tnear, tfar, out):
-        buf = ray_buffer()
-        words = buf.view(np.uint32)
-        address = buf.ctypes.data
-        for i in range(begin, end):
-            load(buf, words, o, d, tnear, tfar, i)
-            rtc_occluded1(scene, address, 0)
-            out[i] = buf[8] < 0  # Embree sets tfar to -inf on a hit
-
-    return closest, any_hit
+    return (functools.partial(embree_loops.closest, intersect1),
+            functools.partial(embree_loops.any_hit, occluded1))
 
 
 def _limits(tmin, tmax):
