@@ -527,3 +527,29 @@ def test_a_baked_image_is_what_the_scene_textures_hold(tmp_path):
         texels = scene.textures.images[node.image][..., channel] * node.scale[channel] \
             + node.bias[channel]
         np.testing.assert_allclose(texels, linear[..., k] ** 2, rtol=1e-5, err_msg=str(k))
+
+
+def test_an_opacity_from_a_constant_graph_is_cut_away(tmp_path):
+    """A MaterialX UsdPreviewSurface whose `opacity` is a node graph's constant 0.2, under
+    `opacityThreshold` 0.5, is cut away like an authored 0.2: its triangles are dropped."""
+    (tmp_path / "looks.mtlx").write_text('''<?xml version="1.0"?>
+<materialx version="1.39">
+  <nodegraph name="NG">
+    <constant name="c" type="float"><input name="value" type="float" value="0.2" /></constant>
+    <output name="out" type="float" nodename="c" />
+  </nodegraph>
+  <UsdPreviewSurface name="SR" type="surfaceshader">
+    <input name="opacity" type="float" nodegraph="NG" output="out" />
+    <input name="opacityThreshold" type="float" value="0.5" />
+  </UsdPreviewSurface>
+  <surfacematerial name="M" type="material">
+    <input name="surfaceshader" type="surfaceshader" nodename="SR" />
+  </surfacematerial>
+</materialx>''')
+    stage = write_stage(tmp_path, "s", '''
+        def Material "Veil" (prepend references = @./looks.mtlx@</MaterialX/Materials/M>)
+        {
+        }''', quad("Quad", "Veil") + sun() + CAMERA)
+    scene, warnings = load_stage(stage)
+    assert any("cut out" in w and "/World/Looks/Veil" in w for w in warnings), warnings
+    assert len(scene.geometry.vertices) == 0

@@ -606,3 +606,40 @@ def test_a_constant_opacity_below_the_threshold_cuts_the_whole_surface_out(tmp_p
     options = _options(mode, spp=4, **({"max_depth": 3} if mode == "path" else {}))
     np.testing.assert_allclose(render(gone, options).image, render(alone, options).image,
                                rtol=1e-5, atol=1e-7)
+
+
+def test_an_opacity_through_the_materials_interface_is_cut_away(tmp_path):
+    """A UsdPreviewSurface whose `opacity` connects to its material's interface input of
+    value 0.2, under `opacityThreshold` 0.5, is cut away like a constant 0.2: its triangles
+    are dropped; at 0.6 through the same connection the quad is kept."""
+    front = "[(-1, -1, 1), (1, -1, 1), (1, 1, 1), (-1, 1, 1)]"
+    wall = constant_look("Back", (0.2, 0.6, 0.2))
+
+    def veil(opacity):
+        return f'''
+        def Material "Veil"
+        {{
+            float inputs:opacity = {opacity}
+            token outputs:surface.connect = </World/Looks/Veil/Surface.outputs:surface>
+            def Shader "Surface"
+            {{
+                uniform token info:id = "UsdPreviewSurface"
+                color3f inputs:diffuseColor = (0.8, 0.8, 0.8)
+                float inputs:opacity.connect = </World/Looks/Veil.inputs:opacity>
+                float inputs:opacityThreshold = 0.5
+                token outputs:surface
+            }}
+        }}'''
+
+    alone = load_stage(write_stage(tmp_path, "alone", wall, quad("Wall", "Back") + sun(30.0)
+                                   + CAMERA)).scene
+    gone, warnings = load_stage(write_stage(tmp_path, "gone", veil(0.2) + wall,
+                                            quad("Front", "Veil", front) + quad("Wall", "Back")
+                                            + sun(30.0) + CAMERA))
+    kept, kept_warnings = load_stage(write_stage(tmp_path, "kept", veil(0.6) + wall,
+                                                 quad("Front", "Veil", front)
+                                                 + quad("Wall", "Back") + sun(30.0) + CAMERA))
+    assert any("cut out" in w and "/World/Looks/Veil" in w for w in warnings), warnings
+    assert len(gone.geometry.vertices) == len(alone.geometry.vertices)
+    assert not any("opacity" in w for w in kept_warnings), kept_warnings
+    assert len(kept.geometry.vertices) > len(alone.geometry.vertices)

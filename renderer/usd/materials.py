@@ -32,7 +32,8 @@ renderer sees). By `info:id`:
   (`renderer.usd.mtlx_textures`).
 - **Cut-away materials** (`MaterialCollector.cut_away`): a UsdPreviewSurface whose constant
   `opacity` is below a positive `opacityThreshold` is not there; the loader drops the
-  triangles bound to it (warned).
+  triangles bound to it (warned). Both values are those the surface is built from: authored,
+  reached through interface connections, or reduced from MaterialX node graphs.
 - `emissiveColor` (or the MaterialX emission) is the material's emitted radiance; emitting
   triangles become area lights.
 - `info:id = "brdf:<model>"`: the registry model `brdf.get_model(model)`, built from the
@@ -61,7 +62,7 @@ from __future__ import annotations
 
 import json
 import re
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdShade
@@ -100,18 +101,25 @@ def python_value(value):
     return value
 
 
+class _Surface(NamedTuple):
+    """A shading-model surface as read: its model, emitted radiance, textures
+    (`MaterialTextures` or None) and `values`, the inputs as resolved (interface connections
+    followed, node graphs reduced; a textured input at its model default)."""
 
-def _cut_away(shader, textures, time) -> bool:
-    """Whether a UsdPreviewSurface's constant `opacity` is below its positive
-    `opacityThreshold` (a textured opacity is cut per point instead)."""
-    if textures is not None and textures.textures("opacity"):
+    model: brdf.AbstractBRDF
+    emission: np.ndarray
+    textures: MaterialTextures | None
+    values: dict
+
+
+def _cut_away(surface: _Surface) -> bool:
+    """Whether a UsdPreviewSurface's resolved constant `opacity` is below its positive
+    resolved `opacityThreshold` (a textured opacity is cut per point instead)."""
+    if surface.textures is not None and surface.textures.textures("opacity"):
         return False
-    values = {}
-    for name, default in (("opacity", 1.0), ("opacityThreshold", 0.0)):
-        inp = shader.GetInput(name)
-        value = inp.Get(time) if inp else None
-        values[name] = float(default if value is None else value)
-    return 0.0 < values["opacityThreshold"] and values["opacity"] < values["opacityThreshold"]
+    opacity, threshold = (float(np.asarray(surface.values.get(name, default)).reshape(-1)[0])
+                          for name, default in (("opacity", 1.0), ("opacityThreshold", 0.0)))
+    return 0.0 < threshold and opacity < threshold
 
 
 class MaterialCollector:
@@ -133,8 +141,9 @@ class MaterialCollector:
         self._by_color: dict[tuple, int] = {}  # (source, r, g, b) -> row
         self.cut_away: set[int] = set()
         """Rows whose surfaces are not there: a constant `opacity` below a positive
-        `opacityThreshold` (UsdPreviewSurface's cut-out rule); the loader drops their
-        triangles, so every mode and the reference see the same scene."""
+        `opacityThreshold`, both as resolved for the surface (UsdPreviewSurface's cut-out
+        rule); the loader drops their triangles, so every mode and the reference see the
+        same scene."""
 
     # -- public ------------------------------------------------------------------------------
     def material_for(self, prim: Usd.Prim, gprim: Usd.Prim | None = None) -> int:
@@ -203,9 +212,10 @@ class MaterialCollector:
         }
         inputs.update(self._custom_attributes(material.GetPrim()))
         node = self._shading_node(shader_id)
-        textures = None
+        surface = None
         if node is not None:
-            model, emission, textures = self._surface(shader, node)
+            surface = self._surface(shader, node)
+            model, emission = surface.model, surface.emission
             source = node if context == "" and node == "UsdPreviewSurface" else f"mtlx:{node}"
         elif shader_id.startswith("brdf:"):
             model = self._registry_model(shader, shader_id[len("brdf:") :])
@@ -218,7 +228,7 @@ class MaterialCollector:
                 shader.GetPath(),
             )
             return None
-        if node == "UsdPreviewSurface" and _cut_away(shader, textures, self.time):
+        if node == "UsdPreviewSurface" and _cut_away(surface):
             self.log.add(f"opacity below opacityThreshold: the surfaces bound to {path} are cut "
                          "out (not rendered)", shader.GetPath())
             self.cut_away.add(len(self.records))
@@ -230,7 +240,7 @@ class MaterialCollector:
                 emission=emission,
                 mitsuba=mitsuba,
                 inputs=inputs,
-                textures=textures,
+                textures=surface.textures if surface is not None else None,
                 opengl=material_overrides(material.GetPrim(), self.time),
             )
         )
@@ -314,10 +324,10 @@ class MaterialCollector:
             means.append(float(mean[lookup[1]]))
         return means[0] if size == 1 else np.resize(np.asarray(means, np.float64), size)
 
-    def _surface(self, shader, node: str):
-        """`(model, emission, textures)` of a shading-model shader (`brdf.surfaces`), its
-        notes warned; `textures` (`MaterialTextures` or None) for a textured
-        UsdPreviewSurface or MaterialX surface (`renderer.usd.mtlx_textures`)."""
+    def _surface(self, shader, node: str) -> _Surface:
+        """The `_Surface` of a shading-model shader (`brdf.surfaces`), its notes warned;
+        its `textures` for a textured UsdPreviewSurface or MaterialX surface
+        (`renderer.usd.mtlx_textures`)."""
         module = SHADING_MODELS[node]
         if (shader.GetIdAttr().Get() or "").startswith("ND_"):
             return self._materialx_surface(shader, node, module)
@@ -328,9 +338,9 @@ class MaterialCollector:
         for note in surface.notes:
             self.log.add(note, shader.GetPath())
         bound = self._bound_textures(shader, surface.model, values, textured) if textured else None
-        return surface.model, surface.emission, bound
+        return _Surface(surface.model, surface.emission, bound, values)
 
-    def _materialx_surface(self, shader, node: str, module):
+    def _materialx_surface(self, shader, node: str, module) -> _Surface:
         """`_surface` of a MaterialX surface shader: its node graphs reduced
         (`renderer.usd.mtlx_graphs`); with an image among them, the material renders with
         its textures through the UsdPreviewSurface slots (`renderer.usd.mtlx_textures`)."""
@@ -356,7 +366,7 @@ class MaterialCollector:
         if not lookups:
             for note in surface.notes:
                 self.log.add(note, shader.GetPath())
-            return surface.model, surface.emission, None
+            return _Surface(surface.model, surface.emission, None, values)
         textured = preview.to_brdf(preview_values, all_lobes=True)
         for note in textured.notes:
             self.log.add(note, shader.GetPath())
@@ -365,7 +375,7 @@ class MaterialCollector:
                          "(its coat, sheen and specular tint are not represented)",
                          shader.GetPath())
         bound = self._bound_textures(shader, textured.model, preview_values, lookups)
-        return textured.model, surface.emission, bound
+        return _Surface(textured.model, surface.emission, bound, preview_values)
 
     def _materialx_slots(self, shader, node, graphs, values):
         """`(preview values, {slot: [(node, channel) or None, ...]})` of a MaterialX
