@@ -205,14 +205,17 @@ _FOLDED = {
 }
 """Non-linear nodes: `inputs -> numbers`, of constants, or per texel (`bake`) where their
 inputs read one image lookup."""
+_STEPS = {**_FOLDED, "dot": lambda v: v["in"]}
+"""The nodes a recipe step (`bake`) evaluates: those of `_FOLDED`, and `dot` (MaterialX's
+pass-through), whose one input is a weighted sum of the channels (`weighted_sum`)."""
 
 
 def _fold(category: str, numbers: dict):
-    """`_FOLDED[category]` of `numbers` (arrays that broadcast); the boolean comparisons,
+    """`_STEPS[category]` of `numbers` (arrays that broadcast); the boolean comparisons,
     which have no `in1`/`in2`, give 1 or 0."""
     if "in1" not in numbers and "value1" in numbers:
         numbers = {**numbers, "in1": 1.0, "in2": 0.0}
-    return _FOLDED[category](numbers)
+    return _STEPS[category](numbers)
 
 
 def _baked(category: str, values: dict, count: int, label: str) -> Value:
@@ -248,11 +251,17 @@ def _encode(channel: Affine) -> tuple:
     return channel.bias, tuple(weights)
 
 
+def weighted_sum(weights) -> tuple:
+    """The recipe step (`bake`) whose first channel is `Σ weights · the four channels` of
+    the image before it."""
+    return ("dot", 0, (("in", ((0.0, tuple(float(w) for w in weights)),)),))
+
+
 def bake(texels: np.ndarray, recipe: tuple) -> np.ndarray:
     """The derived image `(H, W, 4)` of `texels (H, W, 4)` after the steps of `recipe`
-    (`TexKey.recipe`): each step evaluates a `_FOLDED` node at every texel, from inputs
-    that are affine in the texels of the step before, and keeps output channel `k` in the
-    first channel (the others 0)."""
+    (`TexKey.recipe`, and `weighted_sum`): each step `(node, k, inputs)` evaluates a node of
+    `_STEPS` at every texel, from inputs that are affine in the texels of the step before,
+    and keeps output channel `k` in the first channel (the others 0)."""
     for category, k, inputs in recipe:
         numbers = {}
         for name, channels in inputs:

@@ -31,7 +31,7 @@ from pxr import Ar, Sdf, UsdShade
 
 from renderer.textures import WRAPS, SceneTextures, TextureNode
 from renderer.textures.images import HELD_COPIES, TextureFileError, read_texture
-from renderer.usd.mtlx_graphs import bake
+from renderer.usd.mtlx_graphs import bake, weighted_sum
 
 OUTPUT_CHANNELS = {"r": (0,), "g": (1,), "b": (2,), "a": (3,), "rgb": (0, 1, 2)}
 """The channels of each `UsdUVTexture` output."""
@@ -196,21 +196,21 @@ class TextureReader:
         bias)` each: `bias + Σ weights · the lookup's channels`, `renderer.usd.mtlx_graphs`),
         as one `(node, channel)` per entry. Entries of one lookup share a node where their
         channels differ; a weighted sum of several channels reads a derived image of that
-        sum (baked once per image and weights). Nodes of equal content are shared."""
+        sum (the lookup's recipe and a `weighted_sum` step, `_recipe_image`). Nodes of
+        equal content are shared."""
         built: list[dict] = []
         placed = []
         for key, weights, bias in channels:
             image, _ = self._image_file(key.file, key.space, where)
-            image = self._recipe_image(image, key.recipe)
             used = [k for k, w in enumerate(weights) if w != 0.0]
             default = np.asarray(key.default)
             if len(used) == 1:
-                c, w = used[0], weights[used[0]]
+                recipe, c, w = key.recipe, used[0], weights[used[0]]
                 fallback = w * default[c] + bias
             else:
-                image = self._derived_image(image, weights)
-                c, w = 0, 1.0
+                recipe, c, w = key.recipe + (weighted_sum(weights),), 0, 1.0
                 fallback = float(np.dot(weights, default)) + bias
+            image = self._recipe_image(image, recipe)
             for index, node in enumerate(built):
                 if node["image"] == image and node["key"] == key and (
                         c not in node["set"] or node["set"][c] == (w, bias, fallback)):
@@ -232,19 +232,6 @@ class TextureReader:
         if key not in self._derived:
             self._derived[key] = len(self.images)
             self.images.append(bake(self.images[image], recipe))
-        return self._derived[key]
-
-    def _derived_image(self, image: int, weights) -> int:
-        """The index of an image whose first channel is `Σ weights · image`'s channels."""
-        if image < 0:
-            return -1
-        key = (image, tuple(weights))
-        if key not in self._derived:
-            texels = self.images[image]
-            derived = np.zeros_like(texels)
-            derived[..., 0] = texels @ np.asarray(weights, texels.dtype)
-            self._derived[key] = len(self.images)
-            self.images.append(derived)
         return self._derived[key]
 
     def _lookup_node(self, node: dict) -> int:
