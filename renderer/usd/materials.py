@@ -310,7 +310,8 @@ class MaterialCollector:
     def _texture_mean(self, lookups, size):
         """The mean of texture lookups `[(node, channel) or None, ...]` (after `scale` and
         `bias`; the fallback where a node has no image; None, a constant channel, counts 0),
-        as `size` values (one lookup repeated for a colour)."""
+        as `size` values (one lookup repeated for a colour). Each image is averaged once
+        (`TextureReader.image_mean`)."""
         means = []
         for lookup in lookups:
             if lookup is None:
@@ -318,7 +319,7 @@ class MaterialCollector:
                 continue
             n = self.textures.nodes[lookup[0]]
             if n.image >= 0:
-                mean = self.textures.images[n.image].reshape(-1, 4).mean(axis=0) * n.scale + n.bias
+                mean = self.textures.image_mean(n.image) * n.scale + n.bias
             else:
                 mean = n.fallback
             means.append(float(mean[lookup[1]]))

@@ -75,6 +75,7 @@ class TextureReader:
         self._image_of: dict[tuple, int] = {}
         self._node_of: dict = {}
         self._derived: dict[tuple, int] = {}
+        self._means: dict[int, np.ndarray] = {}
 
     def result(self) -> SceneTextures | None:
         return SceneTextures(tuple(self.images), tuple(self.nodes)) if self.nodes else None
@@ -82,6 +83,12 @@ class TextureReader:
     @staticmethod
     def is_texture(shader: UsdShade.Shader) -> bool:
         return (shader.GetIdAttr().Get() or "") == "UsdUVTexture"
+
+    def image_mean(self, image: int) -> np.ndarray:
+        """The mean `(4,)` over the texels of image `image`, computed once per image."""
+        if image not in self._means:
+            self._means[image] = self.images[image].reshape(-1, 4).mean(axis=0)
+        return self._means[image]
 
     def _value(self, shader, name, default):
         inp = shader.GetInput(name)
