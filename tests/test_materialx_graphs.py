@@ -553,3 +553,17 @@ def test_an_opacity_from_a_constant_graph_is_cut_away(tmp_path):
     scene, warnings = load_stage(stage)
     assert any("cut out" in w and "/World/Looks/Veil" in w for w in warnings), warnings
     assert len(scene.geometry.vertices) == 0
+
+
+def test_each_slot_keeps_as_many_channels_as_it_holds():
+    """`standard_surface`'s colour `opacity` fills the one-channel `opacity` slot with its
+    first channel; `base_color · base` fills the three of `diffuseColor`."""
+    from brdf.surfaces import SHADING_MODELS
+    from renderer.usd import mtlx_graphs, mtlx_textures
+
+    graphs = {"opacity": mtlx_graphs.constant([0.3, 0.6, 0.9]),
+              "base_color": mtlx_graphs.constant([0.2, 0.4, 0.6, 1.0])}
+    constants = {**SHADING_MODELS["standard_surface"].DEFAULTS, "base": 0.5}
+    slots = mtlx_textures.slot_values("standard_surface", graphs, constants)
+    np.testing.assert_allclose(slots["opacity"].numbers(), [0.3])
+    np.testing.assert_allclose(slots["diffuseColor"].numbers(), [0.1, 0.2, 0.3])

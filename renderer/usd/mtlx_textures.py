@@ -70,9 +70,12 @@ def graph_values(shader, evaluator: GraphEvaluator, log) -> dict[str, Value]:
 def slot_values(node: str, graphs: dict[str, Value], constants: dict) -> dict[str, Value]:
     """The preview slots (`SLOT_INPUTS`) of a MaterialX surface of node `node` whose inputs
     are `graphs` (reduced graphs) over `constants` (every input's authored or default
-    value); a slot's `Unsupported` product propagates."""
+    value); a factor with more channels than its slot (`renderer.textures.SLOTS`) keeps its
+    first ones (`standard_surface`'s colour `opacity`: its first channel); a slot's
+    `Unsupported` product propagates."""
     out = {}
     for slot, names in SLOT_INPUTS[node].items():
+        count = SLOTS[slot][1]
         value = None
         for name in names:
             if name in graphs:
@@ -81,8 +84,8 @@ def slot_values(node: str, graphs: dict[str, Value], constants: dict) -> dict[st
                 factor = mtlx_graphs.constant(constants[name])
             else:
                 break
-            if name in ("opacity",) and len(factor.channels) > 1:
-                factor = Value(factor.channels[:1])
+            if len(factor.channels) > count:
+                factor = Value(factor.channels[:count], factor.tangent_normal)
             value = factor if value is None else mtlx_graphs.multiply(value, factor)
         else:
             if value is not None:
