@@ -362,12 +362,11 @@ class MaterialCollector:
             self.log.add(f"MaterialX input {name!r} is textured but has no per-point slot; "
                          "its default is used", shader.GetPath())
         surface = module.to_brdf(values)
-        preview_values, lookups = ({}, {}) if all(v.constant for v in graphs.values()) else (
-            self._materialx_slots(shader, node, graphs, values))
+        if all(v.constant for v in graphs.values()):
+            return self._untextured(shader, surface, values)
+        preview_values, lookups = self._materialx_slots(shader, node, graphs, values)
         if not lookups:
-            for note in surface.notes:
-                self.log.add(note, shader.GetPath())
-            return _Surface(surface.model, surface.emission, None, values)
+            return self._untextured(shader, surface, values)
         textured = preview.to_brdf(preview_values, all_lobes=True)
         for note in textured.notes:
             self.log.add(note, shader.GetPath())
@@ -377,6 +376,13 @@ class MaterialCollector:
                          shader.GetPath())
         bound = self._bound_textures(shader, textured.model, preview_values, lookups)
         return _Surface(textured.model, surface.emission, bound, preview_values)
+
+    def _untextured(self, shader, surface, values) -> _Surface:
+        """The `_Surface` of a `brdf.surfaces` result without textures, built from the
+        inputs `values`; its notes warned."""
+        for note in surface.notes:
+            self.log.add(note, shader.GetPath())
+        return _Surface(surface.model, surface.emission, None, values)
 
     def _materialx_slots(self, shader, node, graphs, values):
         """`(preview values, {slot: [(node, channel) or None, ...]})` of a MaterialX
