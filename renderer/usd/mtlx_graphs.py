@@ -274,6 +274,8 @@ def bake(texels: np.ndarray, recipe: tuple) -> np.ndarray:
         derived[..., 0] = out[..., min(k, out.shape[-1] - 1)]
         texels = derived.astype(texels.dtype)
     return texels
+
+
 _CHANNEL_LETTERS = {"r": 0, "g": 1, "b": 2, "a": 3, "x": 0, "y": 1, "z": 2, "w": 3}
 
 
