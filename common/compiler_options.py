@@ -15,6 +15,11 @@ backends get XLA's defaults).
 - `"lookup"`: render kernels whose shading is a table lookup (mode `radiosity`), where the
   compile, not the run, is most of a render: the older loop emitters as for `"fit"` (the
   radiosity kernel of a 96 × 96 × 16 spp image compiles in 2.0 s of CPU instead of 3.3 s).
+- `"lookup_short"`: a `"lookup"` kernel for few samples, whose run is short against its
+  compile: also `xla_backend_optimization_level = 0`, LLVM's optimisation off. The radiosity
+  kernel of a 96 × 96 × 16 spp image compiles in 0.33 s instead of 1.3 s and runs in 0.20 s
+  instead of 0.06 s (the same image), so it pays below about a million samples
+  (`renderer.rendering.SHORT_LOOKUP_SAMPLES`).
 
 The measurements behind each choice are in `docs/benchmarks.md` ("Compiler options").
 
@@ -31,6 +36,7 @@ CPU_COMPILER_OPTIONS = {
     "render": {"xla_cpu_prefer_vector_width": 512, "xla_cpu_experimental_ynn_fusion_type": ""},
     "fit": {"xla_cpu_prefer_vector_width": 512, "xla_cpu_use_fusion_emitters": False},
     "lookup": {"xla_cpu_prefer_vector_width": 512, "xla_cpu_use_fusion_emitters": False},
+    "lookup_short": {"xla_cpu_use_fusion_emitters": False, "xla_backend_optimization_level": 0},
 }
 
 

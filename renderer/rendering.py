@@ -321,24 +321,37 @@ def chunk_key(base, band: int, pass_index: int):
     return jax.random.fold_in(jax.random.fold_in(base, band), pass_index)
 
 
-def _kernel(static, dyn, camera, key, width, rows, spp):
+def _kernel(static, dyn, camera, base, chunk, width, rows, spp):
+    """`sample_sums` of chunk `chunk = (band, pass_index)` (int32), its key derived here, in
+    the compiled kernel, so that the host compiles no key arithmetic of its own."""
+    key = chunk_key(base, chunk[0], chunk[1])
     return sample_sums(eqx.combine(dyn, static), camera, key, width, rows, spp)
 
 
-_KERNELS = {kind: AotCache(kind) for kind in ("render", "lookup")}
+_KERNELS = {kind: AotCache(kind) for kind in ("render", "lookup", "lookup_short")}
+SHORT_LOOKUP_SAMPLES = 1 << 20
+"""Camera samples of an image up to which a `"lookup"` kernel compiles as `"lookup_short"`
+(`common.compiler_options`: about 1 s less compile, 0.9 µs more per sample)."""
 
 
-def _compiled(integrator, camera, key, width, rows, spp):
+def kernel_kind(integrator: AbstractIntegrator, samples: int) -> str:
+    """The compiler options' kind for rendering `samples` camera samples in all with
+    `integrator`: its `kernel_kind`, `"lookup_short"` for a lookup of few samples."""
+    kind = integrator.kernel_kind
+    return "lookup_short" if kind == "lookup" and samples <= SHORT_LOOKUP_SAMPLES else kind
+
+
+def _compiled(integrator, camera, base, chunk, width, rows, spp, kind):
     """The kernel compiled for this integrator structure and shape (kept per process) with
-    the compiler options of its `kernel_kind`, and the seconds its compilation took (0 when
-    it was kept)."""
+    the compiler options of `kind`, and the seconds its compilation took (0 when it was
+    kept)."""
     dyn, static = eqx.partition(integrator, eqx.is_array)
     signature = (AotCache.signature(integrator), width, rows, spp)
 
     def make():
-        return jax.jit(lambda dy, cam, k: _kernel(static, dy, cam, k, width, rows, spp))
+        return jax.jit(lambda dy, cam, b, c: _kernel(static, dy, cam, b, c, width, rows, spp))
 
-    return _KERNELS[integrator.kernel_kind].compiled(signature, make, dyn, camera, key)
+    return _KERNELS[kind].compiled(signature, make, dyn, camera, base, chunk)
 
 
 def render(scene: Scene, options: RenderOptions, *, tree=None) -> RenderResult:
@@ -371,6 +384,7 @@ def render(scene: Scene, options: RenderOptions, *, tree=None) -> RenderResult:
     sums = [np.zeros(shape) for shape in shapes]
     cameras = [band_camera(scene.camera, w, h, b * rows, rows) for b in range(bands)]
     nonfinite, compile_s, compiles, done = 0, 0.0, 0, 0
+    kind = kernel_kind(integrator, w * h * spp)
     start = time.perf_counter()
     with progress_bar(total=bands * passes, desc=options.mode, unit="chunks",
                       enabled=options.progress) as bar:
@@ -379,11 +393,12 @@ def render(scene: Scene, options: RenderOptions, *, tree=None) -> RenderResult:
                 pass_sums = [np.zeros(shape) for shape in shapes]
                 for b, camera in enumerate(cameras):
                     valid = min(rows, h - b * rows)
-                    key = chunk_key(base, b, k)
-                    fn, seconds = _compiled(integrator, camera, key, w, rows, samples)
+                    chunk = np.array([b, k], np.int32)
+                    fn, seconds = _compiled(integrator, camera, base, chunk, w, rows, samples,
+                                            kind)
                     compile_s += seconds
                     compiles += seconds > 0
-                    *parts, bad = fn(dyn, camera, key)
+                    *parts, bad = fn(dyn, camera, base, chunk)
                     for total, part in zip(pass_sums, parts, strict=True):
                         total[b * rows : b * rows + valid] += np.asarray(part)[:valid]
                     nonfinite += int(bad)

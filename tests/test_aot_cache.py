@@ -47,3 +47,19 @@ def test_the_kernel_kind_picks_the_compiler_options(monkeypatch):
     assert seen == ["render"]
     with pytest.raises(ValueError, match="unknown kernel kind 'gpu'"):
         AotCache("gpu")
+
+
+def test_a_short_lookup_render_compiles_with_the_short_options():
+    """A lookup kernel (mode `radiosity`) of at most `SHORT_LOOKUP_SAMPLES` camera samples
+    compiles with LLVM's optimisation off; a longer one, or any other kernel, keeps its
+    kind."""
+    from types import SimpleNamespace
+
+    from common.compiler_options import CPU_COMPILER_OPTIONS
+    from renderer.rendering import SHORT_LOOKUP_SAMPLES, kernel_kind
+
+    lookup, path = SimpleNamespace(kernel_kind="lookup"), SimpleNamespace(kernel_kind="render")
+    assert kernel_kind(lookup, 96 * 96 * 16) == "lookup_short"
+    assert kernel_kind(lookup, SHORT_LOOKUP_SAMPLES + 1) == "lookup"
+    assert kernel_kind(path, 16) == "render"
+    assert CPU_COMPILER_OPTIONS["lookup_short"]["xla_backend_optimization_level"] == 0

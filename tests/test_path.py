@@ -202,9 +202,9 @@ def test_an_interrupted_render_is_the_mean_of_the_passes_done(scenes, monkeypatc
     """Stopping early (Ctrl-C) during pass 3 returns the mean of passes 1 and 2."""
     calls = []
 
-    def compiled(integrator, camera, key, width, rows, spp):
-        def kernel(dyn, cam, k):
-            calls.append(k)
+    def compiled(integrator, camera, base, chunk, width, rows, spp, kind):
+        def kernel(dyn, cam, b, c):
+            calls.append(c)
             if len(calls) == 3:
                 raise KeyboardInterrupt
             value = np.full((rows, width, 3), len(calls) * spp, np.float32)

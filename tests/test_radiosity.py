@@ -17,6 +17,7 @@ from brdf import Lambertian
 from renderer import trace
 from renderer.integrators.base import Rays
 from renderer.integrators.radiosity import (
+    FINE_FORM_FACTOR,
     FormFactorColumns,
     RadiosityIntegrator,
     default_max_edge,
@@ -160,19 +161,29 @@ def test_form_factors_inside_a_closed_box_sum_to_one(closed_box):
     is in the way, so the closed forms cover each hemisphere); the outer sides see nothing."""
     scene, tree = closed_box
     patches = make_patches(scene, 0.5)
-    columns = FormFactorColumns(tree, patches, batch=40)
+    columns = FormFactorColumns(tree, patches, batch=40, fine=0.0)
     f = form_factor_matrix(columns)
     centre = patches.corners.mean(axis=1)
     inner = np.einsum("pk,pk->p", patches.normal, centre) < 0
     np.testing.assert_allclose(f[inner].sum(axis=1), 1.0, atol=2e-5)
     np.testing.assert_array_equal(f[~inner], 0.0)
-    # One query per batch of new columns, each ray traced once: the rays of every pair
-    # with a nonzero closed form.
+    # One query per batch of new columns, each ray traced once: with `fine = 0`, the
+    # `rays` rays of every pair with a nonzero closed form.
     assert columns.queries == -(-patches.count // 40)
     assert columns.rays_traced == np.count_nonzero(f) * columns.rays
     traced = columns.rays_traced
     columns(np.arange(10))  # kept: no query, no ray
     assert (columns.queries, columns.rays_traced) == (-(-patches.count // 40), traced)
+    # The default rule: `rays` rays where the closed form is at least FINE_FORM_FACTOR / P,
+    # one elsewhere; nothing is in the way, so the factors are the same.
+    adaptive = FormFactorColumns(tree, patches, batch=40)
+    np.testing.assert_array_equal(form_factor_matrix(adaptive), f)
+    threshold, live = FINE_FORM_FACTOR / patches.count, np.count_nonzero(f)
+    clearly = np.count_nonzero(f >= threshold * (1 + 1e-5))  # float32 f beside float64 rule
+    maybe = np.count_nonzero(f >= threshold * (1 - 1e-5))
+    assert 0 < clearly <= adaptive.fine_pairs <= maybe < live
+    assert adaptive.rays_traced == (adaptive.fine_pairs * adaptive.rays
+                                    + live - adaptive.fine_pairs)
     with pytest.raises(ValueError, match="must be a square .* got 3"):
         FormFactorColumns(tree, patches, rays=3)
 

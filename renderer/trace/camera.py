@@ -25,22 +25,27 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from renderer.scene import Camera
 
 
 def film_window(camera: Camera, width: int, height: int):
-    """`(half_x, half_y, offset_x, offset_y)` of the conformed film on the plane `z = -1`
-    (JAX scalars; works on a traced camera inside `jit`)."""
-    f = camera.focal_length
+    """`(half_x, half_y, offset_x, offset_y)` of the conformed film on the plane `z = -1`:
+    JAX scalars of a traced camera inside `jit`, NumPy scalars of a concrete one (so that
+    the host's arithmetic compiles no JAX operation)."""
+    fields = (camera.focal_length, camera.aperture, camera.aperture_offset)
+    xp = jnp if any(isinstance(x, jax.core.Tracer) for x in fields) else np
+    f = xp.asarray(camera.focal_length)
+    aperture, aperture_offset = xp.asarray(camera.aperture), xp.asarray(camera.aperture_offset)
     aspect = width / height
-    h_eff = jnp.maximum(camera.aperture[0], camera.aperture[1] * aspect)
+    h_eff = xp.maximum(aperture[0], aperture[1] * aspect)
     v_eff = h_eff / aspect
     return (
         h_eff / (2 * f),
         v_eff / (2 * f),
-        camera.aperture_offset[0] / f,
-        (camera.aperture_offset[1] / f),
+        aperture_offset[0] / f,
+        aperture_offset[1] / f,
     )
 
 

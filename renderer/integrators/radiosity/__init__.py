@@ -55,6 +55,7 @@ from renderer import trace
 from renderer.integrators.radiosity.first_shot import LIGHT_SAMPLES, direct_radiance
 from renderer.integrators.radiosity.form_factors import (
     DEFAULT_RAYS,
+    FINE_FORM_FACTOR,
     RAYS_PER_QUERY,
     FormFactorColumns,
     form_factor_matrix,
@@ -85,6 +86,7 @@ __all__ = [
     "DEFAULT_PATCH_BUDGET",
     "DEFAULT_RAYS",
     "DEFAULT_TOL",
+    "FINE_FORM_FACTOR",
     "LIGHT_SAMPLES",
     "RADIOSITY_SHADINGS",
     "RAYS_PER_QUERY",

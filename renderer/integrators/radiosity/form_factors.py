@@ -10,9 +10,19 @@ with `γ_k` the angle that edge `k` subtends at `x` and `û_k` the unit normal o
 through `x` and that edge. A triangle partly behind `x`'s tangent plane is first clipped to
 the half-space in front of it (Sutherland-Hodgman), so the formula stays exact where patches
 meet at a corner. What is between them is not known in closed form: the visibility fraction
-`V` is the share of `rays` shadow rays from `x` to stratified points of `j` (one jittered
-point per cell of the `√rays × √rays` barycentric grid of `j`) that nothing blocks, so the
-noise of `F(x → j) V` comes from visibility alone, and only where something is in the way.
+`V` is the share of shadow rays from `x` to points of `j` that nothing blocks, so the noise
+of `F(x → j) V` comes from visibility alone, and only where something is in the way.
+
+**Rays per pair.** A pair whose shooter emits (the direct light's shadows), or whose closed
+form is at least `fine / P` (`P` shooters; `fine` times the mean share `1 / P` of a patch),
+gets `rays` rays, one jittered point per cell of the
+`√rays × √rays` barycentric grid of `j`; every other pair one ray to a uniform point of `j`.
+The error that visibility adds to a receiver's gathered light is `Σ_j F_j (V̂_j - V_j)`,
+of variance `Σ_j F_j² V_j (1 - V_j) / n_j`, so rays go where `F` is large: on the Cornell
+boxes the pairs above `2 / P` are about a tenth of them and hold over half of `Σ F²`, and the
+rule traces a third of the rays of `rays` for every pair at 1.1 times the variance
+(`docs/benchmarks.md`). The rule depends on the pair alone, so the factors do not depend on
+how the shooters are batched.
 
 **Receivers and shooters** (`FormFactorColumns`). The receiving point of patch `i` is its
 centroid, so `F[i, j] ≈ F(centroid_i → j)` approximates the patch-to-patch factor `F_ij` by
@@ -22,7 +32,8 @@ its shooters; those not computed yet are computed in **one batched query**:
 1. the pairs that can exchange light at all (the receiver's centroid in front of the
    shooter's plane, a shooter corner in front of the receiver's plane) are kept;
 2. their closed forms (`renderer.integrators.radiosity.kernels`: compiled loops, float64);
-3. all their shadow rays (made by the same loops), lifted off both surfaces by `1e-4` of
+3. all their shadow rays (made by the same loops, as many per pair as its closed form
+   earns), lifted off both surfaces by `1e-4` of
    the scene's diagonal and limited to the open segment between them, in one call of
    `renderer.trace.occluded`
    (Embree on the CPU; emitter shapes of `renderer.lights` block them too), padded to a
@@ -50,7 +61,10 @@ from renderer.integrators.radiosity.patches import LightPolygons, Patches, _grid
 from renderer.lights import LightSet
 
 DEFAULT_RAYS = 4
-"""Shadow rays per receiver and shooter (a square)."""
+"""Shadow rays per receiver and shooter of a large form factor (a square)."""
+FINE_FORM_FACTOR = 2.0
+"""Pairs of closed form at least this over the shooter count get `rays` rays, the others
+one (module docstring)."""
 RAYS_PER_QUERY = 1 << 21
 """Most shadow rays of one batched query (its live receiver-shooter pairs × rays): bounds
 its memory; the shooter batch is sized for it."""
@@ -120,19 +134,22 @@ class FormFactorColumns:
     - `patches`: from `make_patches`; those that reflect receive, all shoot.
     - `lights`: the scene's `LightSet`, whose emitter shapes occlude too (default: none).
     - `polygons`: `light_polygons`, which shoot too, as shooters `P .. P + E - 1`.
-    - `rays`: shadow rays per receiver and shooter (a square).
+    - `rays`: shadow rays per receiver and shooter of a large form factor (a square).
+    - `fine`: pairs of closed form at least `fine / P` get `rays` rays, the others one
+      (module docstring; 0: every pair `rays`).
     - `seed`: of the shadow rays' end points.
     - `batch`: shooters per query (default: `RAYS_PER_QUERY` rays if half the pairs live).
 
     **Attributes:** `receivers (R,)` patch numbers; the shooters' `shooter_corners`,
     `shooter_normal`, `shooter_area`, `shooter_emission` (patches, then light polygons);
-    `computed` bool per shooter; `queries`, `rays_traced`, `compile_s` and `query_s`
+    `computed` bool per shooter; `queries`, `rays_traced`, `fine_pairs` (the pairs given
+    `rays` rays), `compile_s` and `query_s`
     (seconds of the visibility kernel's compile and of the queries).
     """
 
     def __init__(self, tree, patches: Patches, *, lights: LightSet | None = None,
                  polygons: LightPolygons | None = None, rays: int = DEFAULT_RAYS,
-                 seed: int = 0, batch: int | None = None):
+                 fine: float = FINE_FORM_FACTOR, seed: int = 0, batch: int | None = None):
         self.cells = strata(rays)  # a square, or a clear error now
         self.patches, self.tree, self.lights, self.rays = patches, tree, lights, rays
         self.polygons = LightPolygons.none() if polygons is None else polygons
@@ -144,9 +161,11 @@ class FormFactorColumns:
         self.shooter_emission = np.concatenate([patches.emission, q.emission])
         p, r = self.shooter_area.size, self.receivers.size
         self.batch = batch or max(1, min(p, 2 * RAYS_PER_QUERY // max(r * rays, 1)))
+        self.fine = fine / p
+        self._emits = self.shooter_emission.max(axis=1) > 0
         self.values = np.zeros((r, p), np.float32)
         self.computed = np.zeros(p, bool)
-        self.queries = self.rays_traced = 0
+        self.queries = self.rays_traced = self.fine_pairs = 0
         self.compile_s = self.query_s = 0.0
         self._seed = seed
         self._lift = LIFT * patches.scale
@@ -175,19 +194,26 @@ class FormFactorColumns:
         closed = kernels.closed_forms(self._centroid, self._normal, corners, normal,
                                       self._eps)
         recv, shot = np.nonzero(closed > 0)
-        count = recv.size * self.rays
+        factor = closed[recv, shot]
+        fine = (factor >= self.fine) | self._emits[shooters][shot]
+        counts = np.where(fine, self.rays, 1)
+        first = np.concatenate([[0], np.cumsum(counts)])
+        count = int(first[-1])
         origin, direction = np.empty((count, 3), np.float32), np.empty((count, 3), np.float32)
         tmax = np.empty(count, np.float32)
-        kernels.segments(self._centroid, self._normal, corners, normal, recv, shot,
-                         self.cells.astype(np.float64), self._lift, T_EPS,
+        kernels.segments(self._centroid, self._normal, corners, normal, recv, shot, fine,
+                         first[:-1], self.cells.astype(np.float64), self._lift, T_EPS,
                          self._seed * 1_000_003 + self.queries, origin, direction, tmax)
         free, seconds = trace_free(self.tree, self.lights, origin, direction, tmax)
         column = np.zeros((self.receivers.size, shooters.size), np.float32)
-        column[recv, shot] = closed[recv, shot] * free.reshape(-1, self.rays).mean(axis=1)
+        if count:
+            visible = np.add.reduceat(free.astype(np.float32), first[:-1]) / counts
+            column[recv, shot] = factor * visible
         self.values[:, shooters] = column
         self.computed[shooters] = True
         self.queries += 1
         self.rays_traced += count
+        self.fine_pairs += int(fine.sum())
         self.compile_s += seconds
         self.query_s += time.perf_counter() - start_time - seconds
 

@@ -100,20 +100,24 @@ def _uniform(state):
 
 
 @numba.njit(parallel=True, cache=True)
-def segments(points, normals, corners, shooter_normals, recv, shot, cells, lift, t_eps,
-             seed, origin, direction, tmax):
-    """Fill `origin, direction (L·S, 3)` and `tmax (L·S,)` (float32) with the shadow rays of
-    pairs `(recv[l], shot[l])`: from the receiver point lifted by `lift` along its normal to
-    one jittered point in each stratum `cells (S, 3, 3)` (barycentric) of the shooter, lifted
-    likewise, `t_eps` of each end left out."""
-    s_count = cells.shape[0]
+def segments(points, normals, corners, shooter_normals, recv, shot, fine, first, cells, lift,
+             t_eps, seed, origin, direction, tmax):
+    """Fill `origin, direction (N, 3)` and `tmax (N,)` (float32) with the shadow rays of
+    pairs `(recv[l], shot[l])`, pair `l`'s from row `first[l]` on: from the receiver point
+    lifted by `lift` along its normal to one jittered point in each stratum `cells (S, 3,
+    3)` (barycentric) of the shooter where `fine[l]`, else to one point anywhere on it (one
+    ray), lifted likewise, `t_eps` of each end left out."""
+    whole = np.zeros((1, 3, 3))
+    for m in range(3):
+        whole[0, m, m] = 1.0
     for pair in numba.prange(recv.shape[0]):
         r, k = recv[pair], shot[pair]
+        strata = cells if fine[pair] else whole
         state = np.uint64(seed) * np.uint64(0x632BE59BD9B4E019) + np.uint64(pair)
         x0 = points[r, 0] + lift * normals[r, 0]
         x1 = points[r, 1] + lift * normals[r, 1]
         x2 = points[r, 2] + lift * normals[r, 2]
-        for s in range(s_count):
+        for s in range(strata.shape[0]):
             state, u1 = _uniform(state)
             state, u2 = _uniform(state)
             root = math.sqrt(u1)
@@ -122,13 +126,13 @@ def segments(points, normals, corners, shooter_normals, recv, shot, cells, lift,
             y1 = lift * shooter_normals[k, 1] - x1
             y2 = lift * shooter_normals[k, 2] - x2
             for m in range(3):
-                bary = w0 * cells[s, 0, m] + w1 * cells[s, 1, m] + w2 * cells[s, 2, m]
+                bary = w0 * strata[s, 0, m] + w1 * strata[s, 1, m] + w2 * strata[s, 2, m]
                 y0 += bary * corners[k, m, 0]
                 y1 += bary * corners[k, m, 1]
                 y2 += bary * corners[k, m, 2]
             length = math.sqrt(y0 * y0 + y1 * y1 + y2 * y2)
             inv = 1.0 / length if length > 0.0 else 0.0
-            ray = pair * s_count + s
+            ray = first[pair] + s
             direction[ray, 0], direction[ray, 1], direction[ray, 2] = y0 * inv, y1 * inv, y2 * inv
             origin[ray, 0] = x0 + t_eps * y0
             origin[ray, 1] = x1 + t_eps * y1
