@@ -1,6 +1,6 @@
 """Shared test set-up: JAX's persistent compilation cache (so reruns skip compiles), XLA's
-quick backend for the tests' kernels, and helpers for random directions in the local frame
-(normal = +z).
+quick backend for the tests' kernels, helpers for random directions in the local frame
+(normal = +z), and the text of MaterialX documents (`mtlx_document`, `mtlx_material`).
 
 **Quick compiles.** The tests' kernels are small (images of a few hundred pixels, a few
 thousand samples), so compiling them costs far more than running them. The tests compile
@@ -81,6 +81,25 @@ def shared_file(relative: str) -> Path:
     if not path.exists():
         pytest.skip(f"shared test data {path} is absent")
     return path
+
+
+def mtlx_document(body: str, colorspace: str = "") -> str:
+    """The text of a MaterialX 1.39 document holding the elements `body`, with the
+    document's `colorspace` where one is given."""
+    space = f' colorspace="{colorspace}"' if colorspace else ""
+    return f'<?xml version="1.0"?>\n<materialx version="1.39"{space}>\n{body}\n</materialx>\n'
+
+
+def mtlx_material(name: str, node: str, inputs: str, shader: str = "SR",
+                  nodedef: str = "") -> str:
+    """The elements of a MaterialX material: a surface shader `shader` of node `node` (and
+    of nodedef `nodedef` where given) holding the elements `inputs`, and the
+    `surfacematerial` `name` that uses it."""
+    reference = f' nodedef="{nodedef}"' if nodedef else ""
+    return (f'  <{node} name="{shader}" type="surfaceshader"{reference}>\n{inputs}\n'
+            f'  </{node}>\n  <surfacematerial name="{name}" type="material">\n'
+            f'    <input name="surfaceshader" type="surfaceshader" nodename="{shader}" />\n'
+            '  </surfacematerial>')
 
 
 # --------------------------------------------------------------------------------------

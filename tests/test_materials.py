@@ -15,6 +15,7 @@ import jax.numpy as jnp
 import MaterialX as mx
 import numpy as np
 import pytest
+from conftest import mtlx_document, mtlx_material
 
 from brdf import GGX, Conductor, GeneralizedSchlick, Lambertian, ScaledFresnel, Schlick, Sum
 from brdf.surfaces import SHADING_MODELS, open_pbr, preview, standard_surface
@@ -256,49 +257,28 @@ def test_standard_surface_metal_is_the_artistic_conductor():
 # Stages that reference .mtlx documents
 # ---------------------------------------------------------------------------------------
 
-LOOKS = """<?xml version="1.0"?>
-<materialx version="1.39">
-  <nodegraph name="NG_wood">
+LOOKS = mtlx_document("""  <nodegraph name="NG_wood">
     <image name="grain" type="color3">
       <input name="file" type="filename" value="wood.png" />
     </image>
     <output name="out" type="color3" nodename="grain" />
   </nodegraph>
-  <open_pbr_surface name="SR_gold" type="surfaceshader">
+""" + "\n".join([
+    mtlx_material("M_gold", "open_pbr_surface", """\
     <input name="base_color" type="color3" value="0.9, 0.6, 0.3" />
     <input name="base_metalness" type="float" value="1" />
-    <input name="specular_roughness" type="float" value="0.4" />
-  </open_pbr_surface>
-  <surfacematerial name="M_gold" type="material">
-    <input name="surfaceshader" type="surfaceshader" nodename="SR_gold" />
-  </surfacematerial>
-  <standard_surface name="SR_wood" type="surfaceshader">
+    <input name="specular_roughness" type="float" value="0.4" />""", shader="SR_gold"),
+    mtlx_material("M_wood", "standard_surface", """\
     <input name="base_color" type="color3" nodegraph="NG_wood" output="out" />
-    <input name="specular_roughness" type="float" value="0.6" />
-  </standard_surface>
-  <surfacematerial name="M_wood" type="material">
-    <input name="surfaceshader" type="surfaceshader" nodename="SR_wood" />
-  </surfacematerial>
-  <UsdPreviewSurface name="SR_plastic" type="surfaceshader">
+    <input name="specular_roughness" type="float" value="0.6" />""", shader="SR_wood"),
+    mtlx_material("M_plastic", "UsdPreviewSurface", """\
     <input name="diffuseColor" type="color3" value="0.1, 0.2, 0.8" />
-    <input name="roughness" type="float" value="0.3" />
-  </UsdPreviewSurface>
-  <surfacematerial name="M_plastic" type="material">
-    <input name="surfaceshader" type="surfaceshader" nodename="SR_plastic" />
-  </surfacematerial>
-</materialx>
-"""
+    <input name="roughness" type="float" value="0.3" />""", shader="SR_plastic"),
+]))
 
-INVALID = """<?xml version="1.0"?>
-<materialx version="1.39">
-  <open_pbr_surface name="SR_odd" type="surfaceshader">
-    <input name="no_such_input" type="float" value="1" />
-  </open_pbr_surface>
-  <surfacematerial name="M_odd" type="material">
-    <input name="surfaceshader" type="surfaceshader" nodename="SR_odd" />
-  </surfacematerial>
-</materialx>
-"""
+INVALID = mtlx_document(mtlx_material(
+    "M_odd", "open_pbr_surface", '    <input name="no_such_input" type="float" value="1" />',
+    shader="SR_odd"))
 
 ASSET = """
 def Xform "Piece" (

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from conftest import mtlx_document, mtlx_material
 from PIL import Image
 from pxr import Usd, UsdShade
 from test_textures import (
@@ -96,19 +97,12 @@ def _graph_value(tmp_path, nodes: str, out_type: str, name="res"):
     """The value reaching a `standard_surface` input from a node graph holding `nodes`
     (its output `out` of `out_type`), through MaterialX's document API and the stage."""
     target = {"color3": "base_color", "float": "specular_roughness", "vector3": "normal"}[out_type]
-    (tmp_path / "g.mtlx").write_text(f'''<?xml version="1.0"?>
-<materialx version="1.39">
-  <nodegraph name="NG">
+    (tmp_path / "g.mtlx").write_text(mtlx_document(f'''  <nodegraph name="NG">
     {nodes}
     <output name="out" type="{out_type}" nodename="{name}" />
   </nodegraph>
-  <standard_surface name="SR" type="surfaceshader">
-    <input name="{target}" type="{out_type}" nodegraph="NG" output="out" />
-  </standard_surface>
-  <surfacematerial name="M" type="material">
-    <input name="surfaceshader" type="surfaceshader" nodename="SR" />
-  </surfacematerial>
-</materialx>''')
+''' + mtlx_material("M", "standard_surface",
+                    f'    <input name="{target}" type="{out_type}" nodegraph="NG" output="out" />')))
     layer = mtlx.document_layer(mtlx.read_document(tmp_path / "g.mtlx"))
     stage = Usd.Stage.Open(layer)
     shader = UsdShade.Shader(stage.GetPrimAtPath("/MaterialX/Materials/M/SR"))
@@ -224,9 +218,7 @@ def test_a_product_of_two_textures_names_itself(tmp_path):
 # The same textured quad as UsdPreviewSurface and as MaterialX
 # ---------------------------------------------------------------------------------------
 
-LOOKS_MTLX = '''<?xml version="1.0"?>
-<materialx version="1.39" colorspace="lin_rec709">
-  <nodegraph name="NG_checker">
+LOOKS_MTLX = mtlx_document('''  <nodegraph name="NG_checker">
     <texcoord name="uv" type="vector2" nodedef="ND_texcoord_vector2" />
     <place2d name="place" type="vector2" nodedef="ND_place2d_vector2">
       <input name="texcoord" type="vector2" nodename="uv" />
@@ -244,15 +236,12 @@ LOOKS_MTLX = '''<?xml version="1.0"?>
     </multiply>
     <output name="base_color_out" type="color3" nodename="unit" />
   </nodegraph>
-  <standard_surface name="SR_checker" type="surfaceshader" nodedef="ND_standard_surface_surfaceshader">
+''' + mtlx_material("M_checker", "standard_surface", '''\
     <input name="base" type="float" value="1.0" />
     <input name="base_color" type="color3" nodegraph="NG_checker" output="base_color_out" />
     <input name="specular_roughness" type="float" value="0.6" />
-    <input name="specular_IOR" type="float" value="1.5" />
-  </standard_surface>
-  <surfacematerial name="M_checker" type="material">
-    <input name="surfaceshader" type="surfaceshader" nodename="SR_checker" />
-  </surfacematerial>
+    <input name="specular_IOR" type="float" value="1.5" />''', shader="SR_checker",
+                    nodedef="ND_standard_surface_surfaceshader") + '''
   <nodegraph name="NG_tiled">
     <tiledimage name="tiles" type="color3">
       <input name="file" type="filename" value="checker.png" />
@@ -260,15 +249,27 @@ LOOKS_MTLX = '''<?xml version="1.0"?>
     </tiledimage>
     <output name="out" type="color3" nodename="tiles" />
   </nodegraph>
-  <UsdPreviewSurface name="SR_tiled" type="surfaceshader">
+''' + mtlx_material("M_tiled", "UsdPreviewSurface", '''\
     <input name="diffuseColor" type="color3" nodegraph="NG_tiled" output="out" />
-    <input name="roughness" type="float" value="0.6" />
-  </UsdPreviewSurface>
-  <surfacematerial name="M_tiled" type="material">
-    <input name="surfaceshader" type="surfaceshader" nodename="SR_tiled" />
-  </surfacematerial>
-</materialx>
-'''
+    <input name="roughness" type="float" value="0.6" />''', shader="SR_tiled"),
+    colorspace="lin_rec709")
+def mtlx_look(name: str, material: str = "M") -> str:
+    """A `Material` prim `name` for `write_stage`'s looks that references the MaterialX
+    material `material` of the document `looks.mtlx` beside the stage."""
+    return f'''
+        def Material "{name}" (prepend references = @./looks.mtlx@</MaterialX/Materials/{material}>)
+        {{
+        }}'''
+
+
+def _referencing_quad(folder, document: str, look_name: str = "Tex"):
+    """The stage of the quad bound to the look `look_name`, which references material `M`
+    of `document` (written as `looks.mtlx` in `folder`)."""
+    (folder / "looks.mtlx").write_text(document)
+    return write_stage(folder, "s", mtlx_look(look_name),
+                       quad("Quad", look_name) + sun() + CAMERA)
+
+
 TILED = '''
             def Shader "Tiling"
             {
@@ -296,11 +297,8 @@ def quads(tmp_path_factory):
             "Tex", DIFFUSE.format(name="Tex"), tiled), quad("Quad", "Tex") + sun() + CAMERA),
     }
     for name, material in (("mtlx", "M_checker"), ("tiled_mtlx", "M_tiled")):
-        stages[name] = write_stage(
-            tmp, name, f'''
-        def Material "Tex" (prepend references = @./looks.mtlx@</MaterialX/Materials/{material}>)
-        {{
-        }}''', quad("Quad", "Tex") + sun() + CAMERA)
+        stages[name] = write_stage(tmp, name, mtlx_look("Tex", material),
+                                   quad("Quad", "Tex") + sun() + CAMERA)
     return {name: load_stage(path) for name, path in stages.items()}
 
 
@@ -410,18 +408,12 @@ def test_convert_pads_and_switch_selects_as_the_library_graphs_do(tmp_path):
 def test_only_colour_images_take_the_documents_colour_space(tmp_path):
     """A document in `srgb_texture`: its colour image is decoded from sRGB, its float
     (roughness) image is read as stored."""
-    (tmp_path / "g.mtlx").write_text('''<?xml version="1.0"?>
-<materialx version="1.39" colorspace="srgb_texture">
+    (tmp_path / "g.mtlx").write_text(mtlx_document('''\
   <image name="c" type="color3"><input name="file" type="filename" value="t.png" /></image>
   <image name="r" type="float"><input name="file" type="filename" value="t.png" /></image>
-  <standard_surface name="SR" type="surfaceshader">
+''' + mtlx_material("M", "standard_surface", '''\
     <input name="base_color" type="color3" nodename="c" />
-    <input name="specular_roughness" type="float" nodename="r" />
-  </standard_surface>
-  <surfacematerial name="M" type="material">
-    <input name="surfaceshader" type="surfaceshader" nodename="SR" />
-  </surfacematerial>
-</materialx>''')
+    <input name="specular_roughness" type="float" nodename="r" />'''), colorspace="srgb_texture"))
     stage = Usd.Stage.Open(mtlx.document_layer(mtlx.read_document(tmp_path / "g.mtlx")))
     shader = UsdShade.Shader(stage.GetPrimAtPath("/MaterialX/Materials/M/SR"))
     evaluator = GraphEvaluator(Usd.TimeCode.Default())
@@ -442,28 +434,18 @@ def test_array_inputs_translate_and_a_texture_without_a_slot_is_named(tmp_path):
     """A `color3array` input (a token in USD) translates without a problem; a textured
     `coat_color` (no per-point slot) is named in a warning and keeps its default."""
     Image.fromarray(TEXELS).save(tmp_path / "t.png")
-    (tmp_path / "looks.mtlx").write_text('''<?xml version="1.0"?>
-<materialx version="1.39">
+    stage = _referencing_quad(tmp_path, mtlx_document('''\
   <image name="c" type="color3"><input name="file" type="filename" value="t.png" /></image>
-  <standard_surface name="SR" type="surfaceshader">
+''' + mtlx_material("M", "standard_surface", '''\
     <input name="base_color" type="color3" nodename="c" />
-    <input name="coat_color" type="color3" nodename="c" />
-  </standard_surface>
-  <surfacematerial name="M" type="material">
-    <input name="surfaceshader" type="surfaceshader" nodename="SR" />
-  </surfacematerial>
+    <input name="coat_color" type="color3" nodename="c" />''') + '''
   <nodedef name="ND_palette" node="palette">
     <input name="colors" type="color3array" value="0.1, 0.2, 0.3, 0.4, 0.5, 0.6" />
     <output name="out" type="color3" />
-  </nodedef>
-</materialx>''')
+  </nodedef>'''))
     problems = []
     mtlx.document_layer(mtlx.read_document(tmp_path / "looks.mtlx"), problems=problems)
     assert problems == []
-    stage = write_stage(tmp_path, "s", '''
-        def Material "Tex" (prepend references = @./looks.mtlx@</MaterialX/Materials/M>)
-        {
-        }''', quad("Quad", "Tex") + sun() + CAMERA)
     scene, warnings = load_stage(stage)
     assert any("'coat_color' is textured but has no per-point slot" in w for w in warnings)
     record = next(r for r in scene.materials if r.name == "/World/Looks/Tex")
@@ -502,23 +484,12 @@ def test_a_baked_image_is_what_the_scene_textures_hold(tmp_path):
     """A `standard_surface` whose `base_color` is `power(image, 2)`: the scene's texture
     node of `diffuseColor` reads an image whose texels are the file's squared."""
     Image.fromarray(TEXELS).save(tmp_path / "checker.png")
-    (tmp_path / "looks.mtlx").write_text(f'''<?xml version="1.0"?>
-<materialx version="1.39">
+    scene, warnings = load_stage(_referencing_quad(tmp_path, mtlx_document(f'''\
   {IMAGE.replace("t.png", "checker.png")}
   <power name="p" type="color3"><input name="in1" type="color3" nodename="img" />
     <input name="in2" type="float" value="2" /></power>
-  <standard_surface name="SR" type="surfaceshader">
-    <input name="base_color" type="color3" nodename="p" />
-  </standard_surface>
-  <surfacematerial name="M" type="material">
-    <input name="surfaceshader" type="surfaceshader" nodename="SR" />
-  </surfacematerial>
-</materialx>''')
-    stage = write_stage(tmp_path, "s", '''
-        def Material "Tex" (prepend references = @./looks.mtlx@</MaterialX/Materials/M>)
-        {
-        }''', quad("Quad", "Tex") + sun() + CAMERA)
-    scene, warnings = load_stage(stage)
+''' + mtlx_material("M", "standard_surface",
+                    '    <input name="base_color" type="color3" nodename="p" />'))))
     record = next(r for r in scene.materials if r.name == "/World/Looks/Tex")
     linear = TEXELS / 255.0  # a PNG without a colour space reads as stored (raw)
     for k in range(3):
@@ -532,25 +503,14 @@ def test_a_baked_image_is_what_the_scene_textures_hold(tmp_path):
 def test_an_opacity_from_a_constant_graph_is_cut_away(tmp_path):
     """A MaterialX UsdPreviewSurface whose `opacity` is a node graph's constant 0.2, under
     `opacityThreshold` 0.5, is cut away like an authored 0.2: its triangles are dropped."""
-    (tmp_path / "looks.mtlx").write_text('''<?xml version="1.0"?>
-<materialx version="1.39">
+    scene, warnings = load_stage(_referencing_quad(tmp_path, mtlx_document('''\
   <nodegraph name="NG">
     <constant name="c" type="float"><input name="value" type="float" value="0.2" /></constant>
     <output name="out" type="float" nodename="c" />
   </nodegraph>
-  <UsdPreviewSurface name="SR" type="surfaceshader">
+''' + mtlx_material("M", "UsdPreviewSurface", '''\
     <input name="opacity" type="float" nodegraph="NG" output="out" />
-    <input name="opacityThreshold" type="float" value="0.5" />
-  </UsdPreviewSurface>
-  <surfacematerial name="M" type="material">
-    <input name="surfaceshader" type="surfaceshader" nodename="SR" />
-  </surfacematerial>
-</materialx>''')
-    stage = write_stage(tmp_path, "s", '''
-        def Material "Veil" (prepend references = @./looks.mtlx@</MaterialX/Materials/M>)
-        {
-        }''', quad("Quad", "Veil") + sun() + CAMERA)
-    scene, warnings = load_stage(stage)
+    <input name="opacityThreshold" type="float" value="0.5" />''')), look_name="Veil"))
     assert any("cut out" in w and "/World/Looks/Veil" in w for w in warnings), warnings
     assert len(scene.geometry.vertices) == 0
 

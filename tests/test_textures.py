@@ -576,22 +576,13 @@ def test_materials_of_one_file_share_one_float32_image(tmp_path):
     assert textures.images[0].dtype == np.float32
 
 
-@pytest.mark.parametrize("mode", ["direct", "path"])
-def test_a_constant_opacity_below_the_threshold_cuts_the_whole_surface_out(tmp_path, mode):
-    """A quad of constant opacity 0.3 under opacityThreshold 0.5 is not there: the scene
-    renders as the wall alone (paired, same seed) and its triangles are dropped; at opacity
-    0.6 the quad is kept, opaque (above the threshold), with no note about opacity. The
-    reference builds its meshes from the same triangles."""
+def _veiled(tmp_path, veil, below: float):
+    """`(the stage with the quad of look `veil(below)` before the wall, the wall alone)`,
+    loaded, after checking the cut-out: at `below` the quad is cut out (warned, its
+    triangles dropped); at opacity 0.6 it is kept, with no note about opacity."""
     front = "[(-1, -1, 1), (1, -1, 1), (1, 1, 1), (-1, 1, 1)]"
     wall = constant_look("Back", (0.2, 0.6, 0.2))
-
-    def veil(opacity):
-        return look("Veil", f'''
-                color3f inputs:diffuseColor = (0.8, 0.8, 0.8)
-                float inputs:opacity = {opacity}
-                float inputs:opacityThreshold = 0.5''')
-
-    gone, warnings = load_stage(write_stage(tmp_path, "gone", veil(0.3) + wall,
+    gone, warnings = load_stage(write_stage(tmp_path, "gone", veil(below) + wall,
                                             quad("Front", "Veil", front) + quad("Wall", "Back")
                                             + sun(30.0) + CAMERA))
     alone = load_stage(write_stage(tmp_path, "alone", wall, quad("Wall", "Back") + sun(30.0)
@@ -603,6 +594,23 @@ def test_a_constant_opacity_below_the_threshold_cuts_the_whole_surface_out(tmp_p
     assert len(gone.geometry.vertices) == len(alone.geometry.vertices)
     assert not any("opacity" in w for w in kept_warnings), kept_warnings
     assert len(kept.geometry.vertices) > len(alone.geometry.vertices)
+    return gone, alone
+
+
+@pytest.mark.parametrize("mode", ["direct", "path"])
+def test_a_constant_opacity_below_the_threshold_cuts_the_whole_surface_out(tmp_path, mode):
+    """A quad of constant opacity 0.3 under opacityThreshold 0.5 is not there: the scene
+    renders as the wall alone (paired, same seed) and its triangles are dropped; at opacity
+    0.6 the quad is kept, opaque (above the threshold), with no note about opacity. The
+    reference builds its meshes from the same triangles."""
+
+    def veil(opacity):
+        return look("Veil", f'''
+                color3f inputs:diffuseColor = (0.8, 0.8, 0.8)
+                float inputs:opacity = {opacity}
+                float inputs:opacityThreshold = 0.5''')
+
+    gone, alone = _veiled(tmp_path, veil, 0.3)
     options = _options(mode, spp=4, **({"max_depth": 3} if mode == "path" else {}))
     np.testing.assert_allclose(render(gone, options).image, render(alone, options).image,
                                rtol=1e-5, atol=1e-7)
@@ -612,8 +620,6 @@ def test_an_opacity_through_the_materials_interface_is_cut_away(tmp_path):
     """A UsdPreviewSurface whose `opacity` connects to its material's interface input of
     value 0.2, under `opacityThreshold` 0.5, is cut away like a constant 0.2: its triangles
     are dropped; at 0.6 through the same connection the quad is kept."""
-    front = "[(-1, -1, 1), (1, -1, 1), (1, 1, 1), (-1, 1, 1)]"
-    wall = constant_look("Back", (0.2, 0.6, 0.2))
 
     def veil(opacity):
         return f'''
@@ -631,15 +637,4 @@ def test_an_opacity_through_the_materials_interface_is_cut_away(tmp_path):
             }}
         }}'''
 
-    alone = load_stage(write_stage(tmp_path, "alone", wall, quad("Wall", "Back") + sun(30.0)
-                                   + CAMERA)).scene
-    gone, warnings = load_stage(write_stage(tmp_path, "gone", veil(0.2) + wall,
-                                            quad("Front", "Veil", front) + quad("Wall", "Back")
-                                            + sun(30.0) + CAMERA))
-    kept, kept_warnings = load_stage(write_stage(tmp_path, "kept", veil(0.6) + wall,
-                                                 quad("Front", "Veil", front)
-                                                 + quad("Wall", "Back") + sun(30.0) + CAMERA))
-    assert any("cut out" in w and "/World/Looks/Veil" in w for w in warnings), warnings
-    assert len(gone.geometry.vertices) == len(alone.geometry.vertices)
-    assert not any("opacity" in w for w in kept_warnings), kept_warnings
-    assert len(kept.geometry.vertices) > len(alone.geometry.vertices)
+    _veiled(tmp_path, veil, 0.2)
