@@ -49,13 +49,17 @@ def ray_buffer():
 
 
 @numba.njit(nogil=True, cache=True)
-def load(buf, words, o, d, tnear, tfar, i):
-    """Write ray `i` into `buf` (`words` is the same buffer as uint32), hit fields cleared."""
+def trace(function, scene, buf, o, d, tnear, tfar, i):
+    """Write ray `i` into `buf` (hit fields cleared) and call `function(scene, buf, 0)`;
+    returns `buf` as uint32 words for the hit fields."""
+    words = buf.view(np.uint32)
     buf[0], buf[1], buf[2], buf[3] = o[i, 0], o[i, 1], o[i, 2], tnear[i]
     buf[4], buf[5], buf[6], buf[7] = d[i, 0], d[i, 1], d[i, 2], 0.0
     buf[8] = tfar[i]
     words[9], words[10], words[11] = INVALID, 0, 0
     words[17], words[18], words[19] = INVALID, INVALID, INVALID
+    call3(function, scene, buf.ctypes.data, 0)
+    return words
 
 
 @numba.njit(nogil=True, cache=True)
@@ -65,11 +69,8 @@ def closest(function, scene, begin, end, o, d, tnear, tfar, geom_offset, geom_in
     distance, the geometry's row, barycentrics and instance (-1 for none; a miss has
     `t = inf`, row -1)."""
     buf = ray_buffer()
-    words = buf.view(np.uint32)
-    address = buf.ctypes.data
     for i in range(begin, end):
-        load(buf, words, o, d, tnear, tfar, i)
-        call3(function, scene, address, 0)
+        words = trace(function, scene, buf, o, d, tnear, tfar, i)
         geom = words[18]
         if geom == INVALID:
             t_out[i], tri_out[i], inst_out[i], u_out[i], v_out[i] = np.inf, -1, -1, 0, 0
@@ -90,9 +91,6 @@ def any_hit(function, scene, begin, end, o, d, tnear, tfar, out):
     """Whether anything blocks rays `begin .. end - 1`, through `rtcOccluded1` at
     `function` (Embree sets `tfar` to `-inf` on a hit)."""
     buf = ray_buffer()
-    words = buf.view(np.uint32)
-    address = buf.ctypes.data
     for i in range(begin, end):
-        load(buf, words, o, d, tnear, tfar, i)
-        call3(function, scene, address, 0)
+        trace(function, scene, buf, o, d, tnear, tfar, i)
         out[i] = buf[8] < 0
