@@ -17,8 +17,9 @@ backends get XLA's defaults).
   radiosity kernel of a 96 × 96 × 16 spp image compiles in 2.0 s of CPU instead of 3.3 s).
 - `"lookup_short"`: a `"lookup"` kernel for few samples, whose run is short against its
   compile: also `xla_backend_optimization_level = 0`, LLVM's optimisation off. The radiosity
-  kernel of a 96 × 96 × 16 spp image compiles in 0.33 s instead of 1.3 s and runs in 0.20 s
-  instead of 0.06 s (the same image), so it pays below about a million samples
+  kernel of a 96 × 96 × 16 spp image (147,456 samples) compiles in 0.33 s instead of 1.3 s
+  and runs in 0.20 s instead of 0.06 s (the same image); a 16 × 16 × 4096 spp one runs in
+  3.0 s, so it pays below about a quarter of a million samples
   (`renderer.rendering.SHORT_LOOKUP_SAMPLES`).
 
 The measurements behind each choice are in `docs/benchmarks.md` ("Compiler options").

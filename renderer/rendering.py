@@ -329,9 +329,9 @@ def _kernel(static, dyn, camera, base, chunk, width, rows, spp):
 
 
 _KERNELS = {kind: AotCache(kind) for kind in ("render", "lookup", "lookup_short")}
-SHORT_LOOKUP_SAMPLES = 1 << 20
+SHORT_LOOKUP_SAMPLES = 1 << 18
 """Camera samples of an image up to which a `"lookup"` kernel compiles as `"lookup_short"`
-(`common.compiler_options`: about 1 s less compile, 0.9 µs more per sample)."""
+(`common.compiler_options`: about 0.9 s less compile, 1-3 µs more per sample)."""
 
 
 def kernel_kind(integrator: AbstractIntegrator, samples: int) -> str:
