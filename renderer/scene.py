@@ -79,15 +79,19 @@ LIGHT_TYPES = ("point", "sphere", "rect", "disk", "cylinder", "distant", "dome",
 
 
 def _f32(x):
-    return jnp.asarray(np.asarray(x, dtype=np.float32))
+    """`x` as a float32 device array. `jax.device_put` copies a NumPy array as it is, where
+    `jnp.asarray` compiles a conversion per shape (about 15-50 ms each at load)."""
+    return jax.device_put(np.asarray(x, dtype=np.float32))
 
 
 def _i32(x):
-    return jnp.asarray(np.asarray(x, dtype=np.int32))
+    """`x` as an int32 device array (`_f32`)."""
+    return jax.device_put(np.asarray(x, dtype=np.int32))
 
 
 def _bool(x):
-    return jnp.asarray(np.asarray(x, dtype=bool))
+    """`x` as a bool device array (`_f32`)."""
+    return jax.device_put(np.asarray(x, dtype=bool))
 
 
 def face_normals(vertices) -> np.ndarray:
