@@ -500,6 +500,50 @@ def test_a_baked_image_is_what_the_scene_textures_hold(tmp_path):
         np.testing.assert_allclose(texels, linear[..., k] ** 2, rtol=1e-5, err_msg=str(k))
 
 
+LUMA_TEXELS = np.array([[[0.9, 0.15, 0.6], [0.1, 0.8, 0.3]],
+                        [[0.3, 0.05, 0.95], [0.55, 0.7, 0.1]]], np.float32)
+"""A 2×2 linear image (row 0 at the top): the channels of each texel differ, and its
+luminance is at least 0.05 from each of them."""
+
+
+def test_a_luminance_roughness_reads_the_weighted_sum_of_the_image(tmp_path):
+    """A `standard_surface` whose `specular_roughness` is `luminance` of a 2×2 EXR (its first
+    channel, `extract`): looked up at the texel centres through the loaded scene's texture
+    table (`TextureSet`, `inputs_at`), the `roughness` slot equals `Σ lumacoeffs · (r, g, b)`
+    of each texel to float32 rounding, the coefficients read from MaterialX's
+    `ND_luminance_color3`. A mix of channels of one image is no single node channel: it
+    reads the derived image of `renderer.usd.textures` (`weighted_sum`, `bake`), here end
+    to end. The texels' channels all differ and lie at least 0.05 from their luminance
+    (asserted), so a single channel, or the coefficients in another order, would not pass."""
+    import jax.numpy as jnp
+
+    from common.exr import write_exr
+    from renderer.textures import TextureSet, inputs_at, slot
+
+    coefficients = np.asarray(mtlx.parse_value("color3", mtlx.libraries().getNodeDef(
+        "ND_luminance_color3").getInput("lumacoeffs").getValueString()))
+    expected = LUMA_TEXELS.astype(np.float64) @ coefficients
+    assert np.abs(expected[..., None] - LUMA_TEXELS).min() > 0.05
+    write_exr(tmp_path / "rgb.exr", LUMA_TEXELS)
+    scene, warnings = load_stage(_referencing_quad(tmp_path, mtlx_document('''\
+  <image name="img" type="color3"><input name="file" type="filename" value="rgb.exr" /></image>
+  <luminance name="l" type="color3"><input name="in" type="color3" nodename="img" /></luminance>
+  <extract name="e" type="float"><input name="in" type="color3" nodename="l" />
+    <input name="index" type="integer" value="0" /></extract>
+''' + mtlx_material("M", "standard_surface",
+                    '    <input name="specular_roughness" type="float" nodename="e" />'))))
+    assert not any("default" in w or "ignored" in w for w in warnings), warnings
+    row, record = next((k, r) for k, r in enumerate(scene.materials)
+                       if r.name == "/World/Looks/Tex")
+    assert record.textures is not None and record.textures.textures("roughness")
+    height, width = LUMA_TEXELS.shape[:2]
+    rows, cols = np.mgrid[:height, :width]
+    uv = np.stack([(cols + 0.5) / width, 1.0 - (rows + 0.5) / height], -1).reshape(-1, 2)
+    inputs = inputs_at(TextureSet.build(scene.textures, scene.materials),
+                       jnp.full(len(uv), row, jnp.int32), jnp.asarray(uv, jnp.float32))
+    got = np.asarray(slot(inputs, "roughness")).reshape(height, width)
+    np.testing.assert_allclose(got, expected, rtol=1e-6, atol=1e-7)
+
 def test_an_opacity_from_a_constant_graph_is_cut_away(tmp_path):
     """A MaterialX UsdPreviewSurface whose `opacity` is a node graph's constant 0.2, under
     `opacityThreshold` 0.5, is cut away like an authored 0.2: its triangles are dropped."""
