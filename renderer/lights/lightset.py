@@ -12,7 +12,7 @@ row of table `k` is weighed against `pmf[k][row] · pdf(point)` of that table al
 from __future__ import annotations
 
 import equinox as eqx
-import jax.numpy as jnp
+import jax
 import numpy as np
 from jaxtyping import Array, Float, Int
 
@@ -57,12 +57,13 @@ class LightSet(eqx.Module):
             p = _power(tables, kind)
             p = np.ones_like(p) if not np.any(p > 0) else p
             p = p / p.sum()
-            pmf[kind] = jnp.asarray(p, jnp.float32)
+            pmf[kind] = jax.device_put(p.astype(np.float32))
             c = np.cumsum(p)
             c[-1] = 1.0
-            cdf[kind] = jnp.asarray(c, jnp.float32)
+            cdf[kind] = jax.device_put(c.astype(np.float32))
             if kind in ("rect", "disk"):
-                dual[kind] = jnp.asarray(_dual_basis(getattr(tables, kind)), jnp.float32)
+                dual[kind] = jax.device_put(
+                    np.asarray(_dual_basis(getattr(tables, kind)), np.float32))
         rows = np.asarray(tables.mesh.triangle)
         row_of = np.full(scene.geometry.num_triangles, -1, np.int32)
         row_of[rows] = np.arange(len(rows), dtype=np.int32)
@@ -71,8 +72,8 @@ class LightSet(eqx.Module):
             pmf=pmf,
             cdf=cdf,
             quad_dual=dual,
-            mesh_vertices=jnp.asarray(np.asarray(scene.geometry.vertices)[rows]),
-            mesh_row_of_triangle=jnp.asarray(row_of),
+            mesh_vertices=jax.device_put(np.asarray(scene.geometry.vertices)[rows]),
+            mesh_row_of_triangle=jax.device_put(row_of),
             kinds=kinds,
         )
 

@@ -33,7 +33,7 @@ def call3(typingctx, address, a, b, c):
         word = ir.IntType(64)
         function = ir.FunctionType(ir.VoidType(), [word] * 3)
         values = [context.cast(builder, value, kind, types.uint64)
-                  for value, kind in zip(args, signature.args)]
+                  for value, kind in zip(args, signature.args, strict=True)]
         builder.call(builder.inttoptr(values[0], function.as_pointer()), values[1:])
         return context.get_dummy_value()
 

@@ -50,7 +50,6 @@ import math
 import time
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from common.aot_cache import AotCache
@@ -117,7 +116,7 @@ def trace_free(tree, lights: LightSet | None, origin, direction, tmax) -> tuple[
     args = (tree, lights, origin[block], direction[block], tmax[block])
     fn, seconds = _KERNELS.compiled(("radiosity visibility", AotCache.signature(args)),
                                     lambda: jax.jit(blocked), *args)
-    hits = [fn(tree, lights, *(jnp.asarray(a[b:b + RAYS_PER_BLOCK])
+    hits = [fn(tree, lights, *(jax.device_put(a[b:b + RAYS_PER_BLOCK])
                                for a in (origin, direction, tmax)))
             for b in range(0, padded, RAYS_PER_BLOCK)]
     return ~np.concatenate([np.asarray(h) for h in hits])[:n], seconds

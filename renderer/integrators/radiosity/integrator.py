@@ -15,6 +15,7 @@ sees the lights at infinity, as in mode `direct`.
 from __future__ import annotations
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float, Int
@@ -69,7 +70,7 @@ class RadiosityIntegrator(AbstractIntegrator):
         vertex = (vertex_radiance(patches, radiance) if shading == "gouraud"
                   else np.zeros((1, 3), np.float32))
         p = patches
-        return cls(tree, scene.geometry, LightSet.from_scene(scene), *(jnp.asarray(a) for a in (
+        return cls(tree, scene.geometry, LightSet.from_scene(scene), *(jax.device_put(a) for a in (
             p.side_of, p.side_n, p.side_patch, p.side_grid, p.grid_vertex, radiance,
             p.reflectance, vertex)), shading, tuple(warnings))
 
