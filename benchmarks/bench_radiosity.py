@@ -97,7 +97,7 @@ def budgets(values, size: int, spp: int, batches: int) -> list[dict]:
 def command(scene: Path, mode: str) -> dict:
     """Wall and CPU seconds of `brdf-scene render SCENE --mode MODE` at 96 × 96."""
     with tempfile.TemporaryDirectory() as out:
-        argv = [sys.executable, "-c", "import sys; from renderer.cli import app; sys.exit(app())",
+        argv = [sys.executable, "-c", "from renderer.cli import main; main()",
                 "render", str(scene), "--mode", mode, "--width", "96", "--height", "96",
                 "-o", str(Path(out) / "out.exr"), "--no-preview"]
         before = resource.getrusage(resource.RUSAGE_CHILDREN)

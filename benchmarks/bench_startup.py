@@ -47,8 +47,8 @@ COMMANDS = {
 
 
 def _console(module: str) -> list[str]:
-    """The command line that runs a console script's code (`from MODULE import app; app()`)."""
-    return [sys.executable, "-c", f"import sys; from {module} import app; sys.exit(app())"]
+    """The command line that runs a console script's code (`from MODULE import main; main()`)."""
+    return [sys.executable, "-c", f"from {module} import main; main()"]
 
 
 def wall(argv: list[str], repeat: int, env: dict | None = None) -> float:

@@ -359,3 +359,10 @@ def fit(
         typer.echo(line, err=True)
     if problems:
         raise typer.Exit(1)
+
+
+def main() -> None:
+    """The console command: `app`, ended by `common.entry.run` (no interpreter teardown)."""
+    from common.entry import run
+
+    run(app)

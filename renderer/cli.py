@@ -378,3 +378,10 @@ def fit_image_command(
     except _errors() as exc:
         _fail(exc)
     typer.echo("\n".join(done.lines))
+
+
+def main() -> None:
+    """The console command: `app`, ended by `common.entry.run` (no interpreter teardown)."""
+    from common.entry import run
+
+    run(app)

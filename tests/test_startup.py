@@ -68,3 +68,40 @@ def test_the_choice_names_of_the_help_texts_are_the_librarys():
     assert scene_cli.MODE_NAMES == tuple(MODES) and scene_cli.AOV_NAMES == tuple(AOV_SHAPES)
     assert scene_cli.SHADING_NAMES == SHADINGS and scene_cli.VIEWER_NAMES == VIEWERS
     assert scene_cli.FIT_MODE_NAMES == FIT_MODES and scene_cli.IMAGE_LOSS_NAMES == IMAGE_LOSSES
+
+
+def test_a_command_ends_with_its_status_its_output_and_its_exit_handlers(tmp_path):
+    """`common.entry.run` skips the interpreter's teardown but keeps what an exit must do:
+    the command's exit status (an int, None as 0, a message as 1), its unflushed output
+    and its `atexit` handlers."""
+    marker = tmp_path / "handler-ran"
+    program = (
+        "import atexit, sys, typer\n"
+        "from common.entry import run\n"
+        "app = typer.Typer()\n"
+        "@app.command()\n"
+        "def go(code: str):\n"
+        f"    atexit.register(lambda: open({str(marker)!r}, 'a').write(code))\n"
+        "    sys.stdout.write('partial line, unflushed')\n"
+        "    raise SystemExit(None if code == 'none' else int(code) if code.isdigit() else code)\n"
+        "run(app)\n")
+    for code, status in (("0", 0), ("3", 3), ("none", 0), ("bad input", 1)):
+        marker.unlink(missing_ok=True)
+        out = subprocess.run([sys.executable, "-c", program, code], capture_output=True,
+                             text=True, cwd=ROOT, timeout=120)
+        assert out.returncode == status, (code, out.stderr)
+        assert out.stdout == "partial line, unflushed"
+        assert marker.read_text() == code
+        assert ("bad input" in out.stderr) == (code == "bad input")
+
+
+def test_the_console_commands_run_through_the_fast_exit():
+    """`brdf-scene` and `brdf-fit` are `main`, which ends through `common.entry.run`: a usage
+    error still exits 2 with click's message, `--help` 0."""
+    for module in ("renderer.cli", "fitting.cli"):
+        for args, status in ((["--help"], 0), (["no-such-command"], 2)):
+            out = subprocess.run([sys.executable, "-c", f"from {module} import main; main()",
+                                  *args], capture_output=True, text=True, cwd=ROOT,
+                                 timeout=120)
+            assert out.returncode == status, (module, args, out.stderr)
+            assert ("Usage" in out.stdout + out.stderr)
