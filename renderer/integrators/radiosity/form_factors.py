@@ -18,10 +18,10 @@ form is at least `fine / P` (`P` shooters; `fine` times the mean share `1 / P` o
 gets `rays` rays, one jittered point per cell of the
 `√rays × √rays` barycentric grid of `j`; every other pair one ray to a uniform point of `j`.
 The error that visibility adds to a receiver's gathered light is `Σ_j F_j (V̂_j - V_j)`,
-of variance `Σ_j F_j² V_j (1 - V_j) / n_j`, so rays go where `F` is large: on the Cornell
-boxes the pairs above `2 / P` are about a tenth of them and hold over half of `Σ F²`, and the
-rule traces a third of the rays of `rays` for every pair at 1.1 times the variance
-(`docs/benchmarks.md`). The rule depends on the pair alone, so the factors do not depend on
+of variance `Σ_j F_j² V_j (1 - V_j) / n_j`, so rays go where `F` is large: on
+`cornell-glossy` and the Cornell box the pairs at or above `2 / P` are 12-16 % of them and
+hold 97-98 % of `Σ F²`, so the rule traces 34-37 % of the rays of `rays` for every pair, at
+1.07-1.09 times that bound on the variance (`docs/benchmarks.md`). The rule depends on the pair alone, so the factors do not depend on
 how the shooters are batched.
 
 **Receivers and shooters** (`FormFactorColumns`). The receiving point of patch `i` is its
